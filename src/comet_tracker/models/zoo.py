@@ -93,7 +93,7 @@ ZOO: dict[str, ZooEntry] = {
             backbone="efficientnet_lite0",
             head_file="comet-lite0.safetensors",
             # Recorded when the trained head is published into src/comet_tracker/weights/.
-            head_sha256="c4f3d6a6c22c1b957a9ebe72c229baea738f79ed3f472906384921253fe883b7",
+            head_sha256="f0805da62a6f0a7b5e558e3687a1140436ff767d752fef7001cce9aee9d8bba5",
             licence=_LITE_LICENCE,
             training_data="see the model card (comet-lite0.json beside the weights)",
         ),
