@@ -21,7 +21,9 @@ from pathlib import Path
 
 import torch
 
+from comet_tracker.config import parse_overrides
 from comet_tracker.models.checkpoint import load_head, save_head
+from comet_tracker.track.config import tracker_config_from_dict
 
 REPO = Path(__file__).resolve().parents[1]
 WEIGHTS = REPO / "src" / "comet_tracker" / "weights"
@@ -67,7 +69,11 @@ def main() -> None:
     ap.add_argument("--metrics", type=Path, action="append", default=[], help="metrics.json files of eval runs")
     ap.add_argument("--dataset-note", default="../shared/data/real (4 real drone sequences, validation only, never trained on)")
     ap.add_argument("--note", default="")
+    ap.add_argument("--tracker-set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a TrackerConfig setting that belongs to this model (stored in the card's 'tracker' table)")
     args = ap.parse_args()
+    tracker_settings = dict(parse_overrides(args.tracker_set))
+    tracker_config_from_dict(tracker_settings)  # fail now on a misspelt or invalid setting
 
     net, card = load_head(args.head)
     training = card.get("training", {})
@@ -94,6 +100,8 @@ def main() -> None:
         "source_checkpoint": {"weights_sha256": card["weights_sha256"], "git_commit": card.get("git_commit")},
         "note": args.note,
     }
+    if tracker_settings:
+        published["tracker"] = tracker_settings  # applied by load_tracker over the TrackerConfig defaults
     WEIGHTS.mkdir(parents=True, exist_ok=True)
     out = WEIGHTS / f"{args.name}.safetensors"
     sha = save_head(net, out, {k: v for k, v in published.items() if k not in ("name",)} | {"published_as": args.name})
@@ -107,10 +115,14 @@ def main() -> None:
              f"- hardware: {published['hardware']['cpu']}, {published['hardware']['cores']} cores, no GPU, torch {torch.__version__}",
              "- recipe: `configs/comet-lite0.toml` (seed, data mix, optimiser; the resolved config is in the JSON card)",
              "- data:"]
+    if tracker_settings:
+        lines.insert(-1, "- tracker settings of this model (over the paper/ATOM defaults of TrackerConfig): "
+                     + ", ".join(f"`{k} = {v!r}`" for k, v in tracker_settings.items()))
     for d in (card.get("data") or {}).get("train", []):
         lines.append(f"  - {d['name']} ({d.get('split') or '-'}): {d['sequences']} sequences, {d['frames']} frames, "
                      f"sampling probability {d['probability']:.3f}")
-    lines += ["- validation loss (held-out DOTA detection images + generated validation streams):"]
+    if published["validation_loss_curve"]:
+        lines += ["- validation loss (held-out DOTA detection images + generated validation streams):"]
     for r in published["validation_loss_curve"]:
         lines.append(f"  - step {r['step']}: loss {r['loss']:.4f} (IoU {r['loss_iou']:.4f}, CLE {r['loss_cle']:.4f})")
     if evals:

@@ -236,3 +236,24 @@ def test_runs_of_the_comet_family_tracker_use_distinct_seeds(folder_data, tmp_pa
     d = tmp_path / "out" / "cls"
     assert not np.array_equal(read_boxes(d / "a" / "a_001.txt"), read_boxes(d / "a" / "a_002.txt"))
     assert score_tracker(d, seqs).overall.precision_score > 0.9
+
+
+def test_cli_eval_set_overrides_reach_the_tracker_and_are_recorded(folder_data, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert _eval(folder_data, out, "--sequences", "a", "--set", "use_iou_net=false",
+                 "--set", "lost_motion_model=constant_velocity", tracker="comet-lite0") == 0
+    d = out / "comet-lite0"
+    settings = json.loads((d / "settings.json").read_text())
+    assert settings["overrides"] == {"use_iou_net": False, "lost_motion_model": "constant_velocity"}
+    resolved = json.loads((d / "tracker_config.json").read_text())
+    assert resolved["use_iou_net"] is False and resolved["lost_motion_model"] == "constant_velocity"
+    capsys.readouterr()
+    # other overrides into the same folder would mix results: refused
+    assert _eval(folder_data, out, "--sequences", "a", "--set", "use_iou_net=false", tracker="comet-lite0") == 1
+    assert "already holds results" in capsys.readouterr().err
+    # a misspelt field and an OpenCV peer are clear errors
+    assert _eval(folder_data, tmp_path / "o2", "--set", "lost_motion=none", "--set", "use_iou_net=false",
+                 tracker="comet-lite0") == 1
+    assert "lost_motion" in capsys.readouterr().err
+    assert _eval(folder_data, tmp_path / "o3", "--set", "seed=1") == 1
+    assert "COMET-family" in capsys.readouterr().err

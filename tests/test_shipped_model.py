@@ -37,6 +37,17 @@ def test_load_tracker_refuses_a_tampered_bundled_head(monkeypatch):
         load_tracker("comet-lite0")
 
 
+def test_shipped_model_carries_its_tracker_settings_and_overrides_win():
+    """The card's ``tracker`` table (occlusion handling) applies by zoo name and by file path alike,
+    and ``load_tracker`` keyword overrides (e.g. the paper's behaviour) take precedence."""
+    _, card = load_head(HEAD)
+    settings = card.get("tracker") or {}
+    assert settings.get("lost_motion_model") == "constant_velocity"
+    by_name, by_path = load_tracker("comet-lite0"), load_tracker(str(HEAD))
+    assert by_name.config.lost_motion_model == by_path.config.lost_motion_model == "constant_velocity"
+    assert load_tracker("comet-lite0", lost_motion_model="none").config.lost_motion_model == "none"
+
+
 @pytest.mark.parametrize("damage", ["truncate", "flip_weight_byte", "garbage"])
 def test_corrupted_or_truncated_weights_give_a_clear_error(tmp_path, damage):
     bad = tmp_path / "head.safetensors"

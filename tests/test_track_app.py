@@ -123,6 +123,9 @@ def test_bad_arguments_are_clear_errors(tmp_path, heads, capsys):
         (["--init", "1,2,0,4"], "positive W,H"),
         (["--max-frames", "0"], "--max-frames"),
         (["--model", "no-such-model"], "unknown name 'no-such-model'"),
+        (["--set", "lost_motion=none"], "lost_motion"),
+        (["--set", "velocity_momentum=2"], "velocity_momentum"),
+        (["--set", "novalue"], "KEY=VALUE"),
     ):
         rc = main(["track", str(tmp_path / "seq"), "--output", str(tmp_path / "o"), "--no-progress", *args])
         assert rc == 1

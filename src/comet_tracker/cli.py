@@ -29,6 +29,9 @@ def _csv_list(text: str) -> list[str]:
     return [t.strip() for t in text.split(",") if t.strip()]
 
 
+_TRACKER_SET_HELP = "override a TrackerConfig field for this run, repeatable (TOML value syntax, e.g. lost_motion_model=none)"
+
+
 def add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="track a generated small-object aerial clip with comet-lite0 and CSRT")
     p.add_argument("--output", type=Path, default=Path("demo"), help="output folder (default: demo)")
@@ -49,6 +52,7 @@ def add_track(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1, ...)")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=_TRACKER_SET_HELP)
     p.set_defaults(func=_dispatch("comet_tracker.track.app"))
 
 
@@ -67,6 +71,8 @@ def add_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=None, help="torch threads per worker")
     p.add_argument("--absent", choices=("exclude", "fail", "pytracking"), default="exclude",
                    help="how frames without a visible target are scored (default: exclude them)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help=_TRACKER_SET_HELP + "; COMET-family trackers only")
     p.set_defaults(func=_dispatch("comet_tracker.eval.runner"))
 
 

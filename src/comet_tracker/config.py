@@ -13,7 +13,7 @@ import sys
 import types
 import typing
 from pathlib import Path
-from typing import Any, Mapping, Optional, TypeVar
+from typing import Any, Mapping, Optional, Sequence, TypeVar
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -230,3 +230,23 @@ def dump_toml(obj: Any) -> str:
 
     emit(data, "")
     return "\n".join(lines).rstrip() + "\n"
+
+
+def _parse_value(text: str) -> Any:
+    """A ``--set`` value in TOML syntax; bare words that are not TOML values are taken as strings."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def parse_overrides(items: Sequence[str]) -> list[tuple[str, Any]]:
+    """``["a.b=1", "c=x"]`` -> ``[("a.b", 1), ("c", "x")]``: the ``--set`` flags of train, track and eval (TOML values)."""
+    out = []
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ValueError(f"--set: expected KEY=VALUE (e.g. optimizer.lr=1e-3 or lost_motion_model=none), got {item!r}")
+        out.append((key, _parse_value(value.strip())))
+    return out

@@ -44,6 +44,7 @@ from typing import Any, Callable, Optional, Sequence as Seq
 import numpy as np
 
 from .. import __version__
+from ..config import parse_overrides
 from ..data.sequence import Sequence
 from .metrics import curves_from_errors, frame_errors
 from .peers import PEER_TRACKERS, create_peer
@@ -514,7 +515,7 @@ def _versions() -> dict[str, str]:
     return out
 
 
-_SETTINGS_KEYS = ("tracker", "model", "dataset", "runs")
+_SETTINGS_KEYS = ("tracker", "model", "dataset", "runs", "overrides")
 
 
 def _check_settings(folder: Path, settings: dict[str, Any]) -> None:
@@ -545,6 +546,11 @@ def cli_main(args: argparse.Namespace) -> int:
         raise FileNotFoundError(f"--root: dataset root not found: {root}")
     peer_models = getattr(args, "peer_models", None)
     name, spec = resolve_tracker(args.tracker, args.model, args.device, peer_models)
+    overrides = parse_overrides(getattr(args, "set", None) or [])
+    if overrides:
+        if spec.kind == "peer":
+            raise ValueError(f"--set: TrackerConfig overrides apply to COMET-family trackers, not to {spec.name!r}")
+        spec = dataclasses.replace(spec, overrides=tuple(overrides))
     sequences = load_dataset(args.dataset, root, sequences=args.sequences)
     if not sequences:
         raise FileNotFoundError(f"--root {root}: no {args.dataset} sequences found")
@@ -569,6 +575,7 @@ def cli_main(args: argparse.Namespace) -> int:
         "workers": int(args.workers),
         "threads_per_worker": threads,
         "absent": absent,
+        "overrides": {k: v for k, v in overrides},
         "peer_models": str(Path(peer_models).resolve()) if peer_models else None,
         "versions": _versions(),
         "command": ["comet-tracker", *sys.argv[1:]],

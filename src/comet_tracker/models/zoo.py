@@ -93,7 +93,7 @@ ZOO: dict[str, ZooEntry] = {
             backbone="efficientnet_lite0",
             head_file="comet-lite0.safetensors",
             # Recorded when the trained head is published into src/comet_tracker/weights/.
-            head_sha256="f0805da62a6f0a7b5e558e3687a1140436ff767d752fef7001cce9aee9d8bba5",
+            head_sha256="31c27a2db5a1f8983d518b41dad20d5b32a4978028643db4f4b324f04188ff0d",
             licence=_LITE_LICENCE,
             training_data="see the model card (comet-lite0.json beside the weights)",
         ),

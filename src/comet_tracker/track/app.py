@@ -97,6 +97,7 @@ def cli_main(args: argparse.Namespace) -> int:
     """Run ``comet-tracker track`` with parsed ``args`` (flags declared in ``comet_tracker.cli``)."""
     import torch
 
+    from ..config import parse_overrides
     from ..data.video import VideoWriter, open_source
     from .tracker import load_tracker
 
@@ -104,6 +105,7 @@ def cli_main(args: argparse.Namespace) -> int:
     if max_frames is not None and max_frames < 1:
         raise ValueError(f"--max-frames: expected a positive integer, got {max_frames}")
     init = parse_box(args.init) if args.init is not None else None
+    overrides = dict(parse_overrides(getattr(args, "set", None) or []))
     out_dir = Path(args.output)
     source = open_source(args.source)
     with source:
@@ -115,7 +117,7 @@ def cli_main(args: argparse.Namespace) -> int:
             init = source.init_box
         if init is None:
             init = select_roi(first)
-        tracker = load_tracker(args.model, device=args.device)
+        tracker = load_tracker(args.model, device=args.device, **overrides)
         out_dir.mkdir(parents=True, exist_ok=True)
         total = source.num_frames
         if max_frames is not None:

@@ -158,6 +158,17 @@ class TrackerConfig:
             in-loop scores (spec Q10; False = Algorithm 2 / ATOM).
         maximal_aspect_ratio: refined boxes with ``w/h`` outside ``(1/r, r)`` are dropped.
 
+    Occlusion handling (beyond the paper and ATOM; ``"none"`` is their behaviour)
+        lost_motion_model: where the search region goes while the target is lost. ``"none"`` (ATOM):
+            it stays where the target was last found, so a target that keeps moving behind an
+            occluder leaves the region and is not found again. ``"constant_velocity"``: the region
+            keeps moving at the target's recent velocity in the image (camera motion included), for
+            at most ``max_extrapolation_frames`` lost frames. The reported box stays the last one
+            found either way (state ``"lost"``).
+        velocity_momentum: weight of the newest displacement in the velocity's running average
+            (only frames flagged normal or hard-negative, after a tracked frame, update it).
+        max_extrapolation_frames: lost frames over which the search region keeps moving.
+
     Runtime (how the same computation is executed; none changes the algorithm)
         backbone_backend: ``"auto"`` (ONNX Runtime on CPU when it works), ``"onnx"`` or ``"torch"``.
         backbone_threads: ONNX Runtime intra-op threads of the backbone (``None``: the usable cores,
@@ -258,6 +269,10 @@ class TrackerConfig:
     topk_weighting: Literal["mean", "iou"] = "mean"
     rescore_after_last_step: bool = False
     maximal_aspect_ratio: float = 6.0
+    # -- occlusion handling (beyond the paper)
+    lost_motion_model: Literal["none", "constant_velocity"] = "none"
+    velocity_momentum: float = 0.2
+    max_extrapolation_frames: int = 15
     # -- runtime
     backbone_backend: Literal["auto", "onnx", "torch"] = "auto"
     backbone_threads: Optional[int] = None
@@ -316,6 +331,11 @@ class TrackerConfig:
             raise ConfigError(f"init_samples_minimum_weight: expected a value in [0, 1), got {self.init_samples_minimum_weight!r}")
         if self.CG_forgetting_rate is not None and not (0.0 < self.CG_forgetting_rate <= 1.0):
             raise ConfigError(f"CG_forgetting_rate: expected None or a value in (0, 1], got {self.CG_forgetting_rate!r}")
+        if self.lost_motion_model not in ("none", "constant_velocity"):
+            raise ConfigError(f"lost_motion_model: expected 'none' or 'constant_velocity', got {self.lost_motion_model!r}")
+        if not (0.0 < self.velocity_momentum <= 1.0):
+            raise ConfigError(f"velocity_momentum: expected a value in (0, 1], got {self.velocity_momentum!r}")
+        _count("max_extrapolation_frames", self.max_extrapolation_frames)
         if self.small_op_threads is not None:
             _count("small_op_threads", self.small_op_threads, minimum=1)
         if self.backbone_threads is not None:

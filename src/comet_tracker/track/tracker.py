@@ -478,6 +478,9 @@ class Tracker:
                     self._test_stream.prepare(tuple(b3.shape[-2:]), tuple(b4.shape[-2:]))
         self._initialized = True
         self.last_score = 1.0
+        self.velocity = np.zeros(2)  # image px / frame, for ``lost_motion_model``
+        self.lost_frames = 0
+        self._held_box: Optional[np.ndarray] = None  # the box reported while the target is lost
         self.timings.init_seconds += time.perf_counter() - t_start
         self.timings.initializations += 1
 
@@ -539,6 +542,7 @@ class Tracker:
                     training = self._submit(self._update_classifier, *self._deferred)
                     self._deferred = None
                 self.frame_num += 1
+                pos_before = self.pos.copy()
                 T = self._crop_transform()
                 crop = self._to_tensor(sample_crop(img, T)[None])
             with tm.stage("backbone"):
@@ -599,7 +603,7 @@ class Tracker:
                     fut.exception()
         score = float(loc.score) if math.isfinite(loc.score) else 0.0
         self.last_score = score
-        out = TrackOutput(self._output_box(), score, STATE_OF_FLAG[flag])
+        out = TrackOutput(self._motion_update(flag, pos_before), score, STATE_OF_FLAG[flag])
         if cfg.debug:
             self.debug_info = {"frame": self.frame_num, "flag": flag, "localization": loc, "refinement": refined}
         elapsed = time.perf_counter() - t_start
@@ -610,6 +614,25 @@ class Tracker:
         tm.total_cpu_seconds += cpu
         tm.cpu_seconds["other"] += max(0.0, cpu - (tm.staged_seconds(cpu=True) - staged_cpu_before))
         return out
+
+    def _motion_update(self, flag: str, pos_before: np.ndarray) -> np.ndarray:
+        """The box to report for this frame; keeps the velocity and, while the target is lost, moves
+        the search region along it (``lost_motion_model``) while the reported box stays the last one found."""
+        cfg = self.config
+        if flag == "not_found":
+            if self._held_box is None:
+                self._held_box = self._output_box()
+            self.lost_frames += 1
+            if cfg.lost_motion_model == "constant_velocity" and self.lost_frames <= cfg.max_extrapolation_frames:
+                self.pos = self._clamp_position(self.pos + self.velocity)
+            return self._held_box.copy()
+        if flag in ("normal", "hard_negative") and self.lost_frames == 0:
+            # a re-detection jump after a loss is not motion, so only tracked-to-tracked steps count
+            m = cfg.velocity_momentum
+            self.velocity = (1.0 - m) * self.velocity + m * (self.pos - pos_before)
+        self.lost_frames = 0
+        self._held_box = None
+        return self._output_box()
 
     def _update_classifier(self, sample: Optional[Tensor], displacement: tuple[float, float], hard: bool, cg_iter: int) -> None:
         """End of a frame for the classifier: store the sample (if any), then ``cg_iter`` filter CG iterations."""

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Mapping, Optional, Sequence
 
-from ..config import ConfigError, from_dict, load_toml, to_dict, toml_scalar, tomllib
+from ..config import ConfigError, from_dict, load_toml, parse_overrides, to_dict, toml_scalar
 from ..geometry import DEFAULT_SIGMA_FACTORS
 
 __all__ = [
@@ -313,26 +313,6 @@ class TrainConfig:
 # --------------------------------------------------------------------------------------------------
 # loading, overrides and dataset roots
 # --------------------------------------------------------------------------------------------------
-def _parse_value(text: str) -> Any:
-    """A ``--set`` value in TOML syntax; bare words that are not TOML values are taken as strings."""
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
-
-
-def parse_overrides(items: Sequence[str]) -> list[tuple[str, Any]]:
-    """``["a.b=1", "c=x"]`` -> ``[("a.b", 1), ("c", "x")]``; values use TOML syntax."""
-    out = []
-    for item in items:
-        key, sep, value = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise ValueError(f"--set: expected KEY=VALUE (e.g. optimizer.lr=1e-3), got {item!r}")
-        out.append((key, _parse_value(value.strip())))
-    return out
-
-
 def _apply_override(data: dict[str, Any], key: str, value: Any) -> None:
     """Set dotted ``key`` in the raw TOML mapping; integer parts index lists (``data.datasets.0.weight``)."""
     parts = key.split(".")

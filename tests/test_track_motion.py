@@ -1,0 +1,127 @@
+"""Occlusion handling: the search region follows the target's velocity while it is lost."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from comet_tracker.config import ConfigError, replace
+from comet_tracker.track.config import TrackerConfig
+from comet_tracker.track.tracker import Tracker
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def lite0():
+    from comet_tracker.models.backbones import build_backbone
+
+    return build_backbone("efficientnet_lite0")
+
+
+def occluded_pass(n: int = 34, hidden=range(10, 20), step: float = 6.0, seed: int = 3):
+    """A textured 24x20 target crossing a 560x240 clip at ``step`` px/frame, invisible in ``hidden``
+    frames (it keeps moving behind the "occluder"), and its ground-truth boxes."""
+    rng = np.random.default_rng(seed)
+    H, W = 240, 560
+    noise = rng.random((H // 8, W // 8, 3)).astype(np.float32)
+    bg = (cv2.resize(noise, (W, H), interpolation=cv2.INTER_CUBIC) * 80 + 70).clip(0, 255).astype(np.uint8)
+    tex = (rng.random((20, 24, 3)) * 255).astype(np.uint8)
+    frames, boxes = [], []
+    for t in range(n):
+        x, y = 60 + step * t, 110
+        img = bg.copy()
+        if t not in hidden:
+            img[y : y + 20, int(x) : int(x) + 24] = tex
+        frames.append(img)
+        boxes.append((int(x), y, 24, 20))
+    return frames, np.asarray(boxes, dtype=np.float64)
+
+
+def run(lite0, model: str, frames, boxes):
+    cfg = TrackerConfig(backbone_backend="torch", use_iou_net=False, lost_motion_model=model, seed=0)
+    cfg = replace(cfg, **{"augmentation.rotate": [10.0], "augmentation.blur": [[2.0, 2.0]], "augmentation.dropout_count": 2})
+    tr = Tracker(lite0, None, cfg)
+    tr.initialize(frames[0], boxes[0])
+    outs = [tr.track(f) for f in frames[1:]]
+    centres = np.array([o.box[:2] + o.box[2:] / 2 for o in outs])
+    gt = boxes[1:, :2] + boxes[1:, 2:] / 2
+    return outs, np.hypot(*(centres - gt).T)
+
+
+def test_search_region_follows_the_velocity_through_an_occlusion(lite0):
+    frames, boxes = occluded_pass()
+    hidden = range(10, 20)
+    for model in ("none", "constant_velocity"):
+        outs, err = run(lite0, model, frames, boxes)
+        states = [o.state for o in outs]
+        # frames before the occlusion are tracked by both
+        assert np.all(err[:8] < 12), (model, err[:8])
+        lost = [i + 1 for i, s in enumerate(states) if s == "lost"]
+        assert set(lost) & set(hidden), (model, states)
+        # while lost, the reported box is the last one found (the contract), with either model
+        for i in lost:  # frame i is outs[i - 1]
+            if outs[i - 2].state == "lost":
+                np.testing.assert_array_equal(outs[i - 1].box, outs[i - 2].box)
+        if model == "none":
+            # ATOM's behaviour: the region stays behind and the target, now 60+ px further on, is not found again
+            assert np.all(err[-6:] > 40), err[-6:]
+        else:
+            # the region kept moving at ~6 px/frame, so the target is found again when it reappears
+            assert np.all(err[-6:] < 12), err[-6:]
+            assert states[-1] == "tracked"
+
+
+def test_velocity_is_measured_on_tracked_frames_only(lite0):
+    frames, boxes = occluded_pass(n=10, hidden=())
+    cfg = TrackerConfig(backbone_backend="torch", use_iou_net=False, lost_motion_model="constant_velocity",
+                        velocity_momentum=0.5, seed=0)
+    cfg = replace(cfg, **{"augmentation.rotate": [10.0], "augmentation.blur": [[2.0, 2.0]], "augmentation.dropout_count": 2})
+    tr = Tracker(lite0, None, cfg)
+    tr.initialize(frames[0], boxes[0])
+    for f in frames[1:]:
+        tr.track(f)
+    assert abs(tr.velocity[0] - 6.0) < 1.5 and abs(tr.velocity[1]) < 1.5, tr.velocity
+    v = tr.velocity.copy()
+    blank = np.full_like(frames[0], 128)
+    pos = tr.pos.copy()
+    out = tr.track(blank)
+    assert out.state == "lost"
+    np.testing.assert_allclose(tr.velocity, v)  # a lost frame does not change the velocity ...
+    np.testing.assert_allclose(tr.pos, pos + v)  # ... and moves the search region by it
+    tr.initialize(frames[0], boxes[0])
+    np.testing.assert_array_equal(tr.velocity, 0.0)  # a new sequence starts at rest
+
+
+def test_extrapolation_stops_after_max_frames(lite0):
+    frames, boxes = occluded_pass(n=6, hidden=())
+    cfg = TrackerConfig(backbone_backend="torch", use_iou_net=False, lost_motion_model="constant_velocity",
+                        max_extrapolation_frames=2, velocity_momentum=1.0, seed=0)
+    cfg = replace(cfg, **{"augmentation.rotate": [10.0], "augmentation.blur": [[2.0, 2.0]], "augmentation.dropout_count": 2})
+    tr = Tracker(lite0, None, cfg)
+    tr.initialize(frames[0], boxes[0])
+    for f in frames[1:]:
+        tr.track(f)
+    blank = np.full_like(frames[0], 128)
+    positions = []
+    for _ in range(5):
+        assert tr.track(blank).state == "lost"
+        positions.append(tr.pos.copy())
+    moved = [not np.allclose(a, b) for a, b in zip(positions, positions[1:])]
+    assert moved == [True, False, False, False]
+
+
+def test_motion_config_is_checked():
+    with pytest.raises(ConfigError, match="lost_motion_model"):
+        TrackerConfig(lost_motion_model="kalman")
+    with pytest.raises(ConfigError, match="velocity_momentum"):
+        TrackerConfig(velocity_momentum=0.0)
+    with pytest.raises(ConfigError, match="max_extrapolation_frames"):
+        TrackerConfig(max_extrapolation_frames=-1)
