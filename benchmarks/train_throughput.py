@@ -29,17 +29,9 @@ from pathlib import Path
 
 import torch
 
+from comet_tracker.track.bench import cpu_model
+
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def _versions() -> str:
@@ -96,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     cfg = load_train_config(data=raw)
 
-    print(f"CPU: {_cpu_name()}, {os.cpu_count()} logical cores; {_versions()}")
+    print(f"CPU: {cpu_model()}, {os.cpu_count()} logical cores; {_versions()}")
     print(f"data: {args.data or 'synthetic'}; backbone {args.backbone}, variant {args.variant}, "
           f"crops {args.output_size}px, batch {args.batch}, workers {args.workers}")
 

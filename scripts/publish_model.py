@@ -15,7 +15,6 @@ import csv
 import datetime as dt
 import json
 import os
-import platform
 import re
 from pathlib import Path
 
@@ -23,21 +22,12 @@ import torch
 
 from comet_tracker.config import parse_overrides
 from comet_tracker.models.checkpoint import load_head, save_head
+from comet_tracker.track.bench import cpu_model
 from comet_tracker.track.config import tracker_config_from_dict
 
 REPO = Path(__file__).resolve().parents[1]
 WEIGHTS = REPO / "src" / "comet_tracker" / "weights"
 ZOO = REPO / "src" / "comet_tracker" / "models" / "zoo.py"
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def _wall_time_s(run: Path, created_utc: str) -> float | None:
@@ -94,7 +84,7 @@ def main() -> None:
         "iterations": step,
         "pairs_seen": step * batch,
         "wall_time_s": wall,
-        "hardware": {"cpu": _cpu(), "cores": os.cpu_count(), "torch": torch.__version__, "gpu": None},
+        "hardware": {"cpu": cpu_model(), "cores": os.cpu_count(), "torch": torch.__version__, "gpu": None},
         "validation_loss_curve": _loss_curve(args.run, step),
         "evaluation": {"set": args.dataset_note, "trackers": evals},
         "source_checkpoint": {"weights_sha256": card["weights_sha256"], "git_commit": card.get("git_commit")},

@@ -66,3 +66,11 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="session")
+def lite0():
+    """The EfficientNet-Lite0 backbone with its bundled ImageNet weights (frozen, so shareable)."""
+    from comet_tracker.models.backbones import build_backbone
+
+    return build_backbone("efficientnet_lite0")

@@ -24,14 +24,7 @@ from comet_tracker.track.classifier import (
 from comet_tracker.track.config import AugmentationConfig, TrackerConfig
 from comet_tracker.track.optim import autograd_normal_equations
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Small tensors run faster on one thread, and on a shared 2-core runner much faster."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def make_classifier(cfg: TrackerConfig | None = None, channels: int = 16, seed: int = 0) -> OnlineClassifier:
@@ -362,13 +355,6 @@ def synthetic_frames(n: int, remove_from: int | None = None, size: int = 20, see
         frames.append(img)
         boxes.append((xi, yi, size, size))
     return frames, np.asarray(boxes, dtype=np.float64)
-
-
-@pytest.fixture(scope="module")
-def lite0():
-    from comet_tracker.models.backbones import build_backbone
-
-    return build_backbone("efficientnet_lite0")
 
 
 def test_classifier_follows_a_textured_target_and_loses_it_when_removed(lite0):

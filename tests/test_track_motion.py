@@ -11,19 +11,7 @@ from comet_tracker.track.config import TrackerConfig
 from comet_tracker.track.tracker import Tracker
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
-@pytest.fixture(scope="module")
-def lite0():
-    from comet_tracker.models.backbones import build_backbone
-
-    return build_backbone("efficientnet_lite0")
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def occluded_pass(n: int = 34, hidden=range(10, 20), step: float = 6.0, seed: int = 3):

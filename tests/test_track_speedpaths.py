@@ -270,13 +270,6 @@ def light_config(**overrides):
     return replace(cfg, **{"augmentation.rotate": [10.0], "augmentation.blur": [[2.0, 2.0]], "augmentation.dropout_count": 2})
 
 
-@pytest.fixture(scope="module")
-def lite0():
-    from comet_tracker.models.backbones import build_backbone
-
-    return build_backbone("efficientnet_lite0")
-
-
 def run_tracker(tracker, frames, box):
     tracker.initialize(frames[0], box)
     first_filter = tracker.classifier.filter.clone()

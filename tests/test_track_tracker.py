@@ -14,14 +14,7 @@ from comet_tracker.track.tracker import STATE_OF_FLAG, Tracker, TrackOutput, loa
 
 STATES = {"tracked", "uncertain", "lost"}
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Small tensors run faster on one thread, and on a shared 2-core runner much faster."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def frames_with_target(n: int = 8, size=(240, 320), box=(120.0, 100.0, 24.0, 20.0), step=(3.0, 1.0), seed: int = 0):
@@ -60,13 +53,6 @@ def check_output(out: TrackOutput, image_wh: tuple[int, int]) -> None:
     assert box[0] >= 0 and box[1] >= 0 and box[0] + box[2] <= W + 1e-9 and box[1] + box[3] <= H + 1e-9, box
     assert math.isfinite(out.score)
     assert out.state in STATES
-
-
-@pytest.fixture(scope="module")
-def lite0():
-    from comet_tracker.models.backbones import build_backbone
-
-    return build_backbone("efficientnet_lite0")
 
 
 @pytest.fixture(scope="module")

@@ -200,33 +200,61 @@ def toml_scalar(v: Any) -> Optional[str]:
     return None
 
 
+_BARE_KEY = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-")
+
+
+def _toml_key(key: str) -> str:
+    return key if key and set(key) <= _BARE_KEY else json.dumps(key)
+
+
+def _toml_value(v: Any) -> str:
+    """A value on the right of ``=``: scalars, arrays and (non-empty) inline tables."""
+    scalar = toml_scalar(v)
+    if scalar is not None:
+        return scalar
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        items = [f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items() if x is not None]
+        return "{" + ", ".join(items) + "}"
+    if v is None:
+        raise ConfigError("TOML cannot store None; leave the key out instead")
+    raise ConfigError(f"cannot write {v!r} as TOML")
+
+
 def dump_toml(obj: Any) -> str:
-    """Serialise a config dataclass as TOML (scalars, lists and nested tables only)."""
-    data = to_dict(obj)
+    """Serialise a config dataclass (or a plain mapping) as TOML that the loaders read back equal.
 
-    def fmt(v: Any) -> str:
-        scalar = toml_scalar(v)
-        if scalar is not None:
-            return scalar
-        if isinstance(v, list):
-            return "[" + ", ".join(fmt(x) for x in v) + "]"
-        if v is None:
-            raise ConfigError("TOML cannot store None; leave the key out instead")
-        raise ConfigError(f"cannot write {v!r} as TOML")
-
+    Nested dataclasses become ``[tables]``, lists of them ``[[arrays of tables]]`` (each item's
+    mapping-valued fields as inline tables); ``None`` values and empty tables are left out (they are
+    the defaults of optional fields).
+    """
+    data = obj if isinstance(obj, Mapping) else to_dict(obj)
     lines: list[str] = []
 
-    def emit(table: dict[str, Any], prefix: str) -> None:
-        scalars = {k: v for k, v in table.items() if not isinstance(v, dict) and v is not None}
-        tables = {k: v for k, v in table.items() if isinstance(v, dict)}
+    def is_table_list(v: Any) -> bool:
+        return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
+
+    def emit(table: Mapping[str, Any], prefix: str) -> None:
+        scalars = {k: v for k, v in table.items() if v is not None and not isinstance(v, dict) and not is_table_list(v)}
+        tables = {k: v for k, v in table.items() if isinstance(v, dict) and v}
+        arrays = {k: v for k, v in table.items() if is_table_list(v)}
         if prefix and scalars:
             lines.append(f"[{prefix}]")
         for k, v in scalars.items():
-            lines.append(f"{k} = {fmt(v)}")
+            lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
         if scalars:
             lines.append("")
         for k, v in tables.items():
-            emit(v, f"{prefix}.{k}" if prefix else k)
+            emit(v, f"{prefix}.{_toml_key(k)}" if prefix else _toml_key(k))
+        for k, items in arrays.items():
+            name = f"{prefix}.{_toml_key(k)}" if prefix else _toml_key(k)
+            for item in items:
+                lines.append(f"[[{name}]]")
+                for ik, iv in item.items():
+                    if iv is not None and not (isinstance(iv, dict) and not iv):
+                        lines.append(f"{_toml_key(ik)} = {_toml_value(iv)}")
+                lines.append("")
 
     emit(data, "")
     return "\n".join(lines).rstrip() + "\n"

@@ -49,7 +49,7 @@ import torch
 from ..data.sequence import read_image
 from .tracker import StageTimings, Tracker, load_tracker
 
-__all__ = ["PassResult", "SequenceBench", "BenchReport", "run_bench", "format_report", "system_info", "cli_main"]
+__all__ = ["PassResult", "SequenceBench", "BenchReport", "run_bench", "format_report", "system_info", "cpu_model", "cli_main"]
 
 STAGES = ("decode",) + StageTimings.STAGES
 STAGE_LABELS = {"decode": "decode", "crop": "crop", "backbone": "backbone", "classifier": "classifier",
@@ -145,7 +145,8 @@ class BenchReport:
 # --------------------------------------------------------------------------------------------------
 # system
 # --------------------------------------------------------------------------------------------------
-def _cpu_model() -> str:
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo`` on Linux), for reports and model cards."""
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as fh:
             for line in fh:
@@ -177,7 +178,7 @@ def system_info() -> dict[str, Any]:
     except (AttributeError, OSError):
         load = None
     return {
-        "cpu": _cpu_model(),
+        "cpu": cpu_model(),
         "logical_cores": os.cpu_count() or 1,
         "usable_cores": usable_cores(),
         "load_average": load,

@@ -11,13 +11,12 @@ environment variable (``NAME`` upper-cased, ``-`` as ``_``).
 """
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Mapping, Optional, Sequence
 
-from ..config import ConfigError, from_dict, load_toml, parse_overrides, to_dict, toml_scalar
+from ..config import ConfigError, dump_toml, from_dict, load_toml, parse_overrides, to_dict
 from ..geometry import DEFAULT_SIGMA_FACTORS
 
 __all__ = [
@@ -399,57 +398,7 @@ def config_summary(cfg: TrainConfig) -> dict[str, Any]:
     return to_dict(cfg)
 
 
-_BARE_KEY = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-")
-
-
-def _toml_key(key: str) -> str:
-    return key if key and set(key) <= _BARE_KEY else json.dumps(key)
-
-
-def _toml_value(v: Any) -> str:
-    scalar = toml_scalar(v)
-    if scalar is not None:
-        return scalar
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        items = [f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items() if x is not None]
-        return "{" + ", ".join(items) + "}"
-    raise ConfigError(f"cannot write {v!r} as TOML")
-
-
 def dump_train_toml(cfg: TrainConfig) -> str:
-    """The config as TOML that :func:`load_train_config` reads back to an equal config.
-
-    Unlike ``comet_tracker.config.dump_toml`` this writes lists of tables (``[[data.datasets]]``),
-    with each dataset's ``options`` as an inline table. ``None`` values are left out (they are the
-    defaults of their optional fields).
-    """
-    lines: list[str] = []
-
-    def is_table_list(v: Any) -> bool:
-        return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
-
-    def emit(table: dict[str, Any], prefix: str) -> None:
-        scalars = {k: v for k, v in table.items() if v is not None and not isinstance(v, dict) and not is_table_list(v)}
-        tables = {k: v for k, v in table.items() if isinstance(v, dict) and v}
-        arrays = {k: v for k, v in table.items() if is_table_list(v)}
-        if prefix and scalars:
-            lines.append(f"[{prefix}]")
-        for k, v in scalars.items():
-            lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
-        if scalars:
-            lines.append("")
-        for k, v in tables.items():
-            emit(v, f"{prefix}.{_toml_key(k)}" if prefix else _toml_key(k))
-        for k, items in arrays.items():
-            name = f"{prefix}.{_toml_key(k)}" if prefix else _toml_key(k)
-            for item in items:
-                lines.append(f"[[{name}]]")
-                for ik, iv in item.items():
-                    if iv is not None and not (isinstance(iv, dict) and not iv):
-                        lines.append(f"{_toml_key(ik)} = {_toml_value(iv)}")
-                lines.append("")
-
-    emit(to_dict(cfg), "")
-    return "\n".join(lines).rstrip() + "\n"
+    """The config as TOML that :func:`load_train_config` reads back to an equal config (lists of
+    tables such as ``[[data.datasets]]``, each dataset's ``options`` as an inline table)."""
+    return dump_toml(cfg)
