@@ -93,7 +93,7 @@ ZOO: dict[str, ZooEntry] = {
             backbone="efficientnet_lite0",
             head_file="comet-lite0.safetensors",
             # Recorded when the trained head is published into src/comet_tracker/weights/.
-            head_sha256="31c27a2db5a1f8983d518b41dad20d5b32a4978028643db4f4b324f04188ff0d",
+            head_sha256="3183f57d0bbefaabffcbd149a5be6f3c0132643ad28c66a13a92cf8b3cec02ca",
             licence=_LITE_LICENCE,
             training_data="see the model card (comet-lite0.json beside the weights)",
         ),
