@@ -59,6 +59,7 @@ def main() -> None:
     ap.add_argument("--metrics", type=Path, action="append", default=[], help="metrics.json files of eval runs")
     ap.add_argument("--dataset-note", default="../shared/data/real (4 real drone sequences, validation only, never trained on)")
     ap.add_argument("--note", default="")
+    ap.add_argument("--recipe", default="configs/comet-lite0.toml", help="the training config to cite in the card")
     ap.add_argument("--tracker-set", action="append", default=[], metavar="KEY=VALUE",
                     help="a TrackerConfig setting that belongs to this model (stored in the card's 'tracker' table)")
     args = ap.parse_args()
@@ -98,12 +99,13 @@ def main() -> None:
 
     # human-readable card
     lines = [f"# Model card: {args.name}", "",
-             f"COMET head ({card['variant']}) on the frozen ImageNet {card['backbone']} backbone.", "",
+             (f"ATOM IoU-Net head" if card["variant"] == "atom" else f"COMET head ({card['variant']})")
+             + f" on the frozen ImageNet {card['backbone']} backbone.", "",
              f"- weights: `{out.name}`, sha256 `{sha}` (verified by `load_tracker`)",
              f"- training: {step} iterations x batch {batch} = {step * batch:,} pairs, "
              f"wall time {wall / 60:.0f} min" if wall else f"- training: {step} iterations x batch {batch}",
              f"- hardware: {published['hardware']['cpu']}, {published['hardware']['cores']} cores, no GPU, torch {torch.__version__}",
-             "- recipe: `configs/comet-lite0.toml` (seed, data mix, optimiser; the resolved config is in the JSON card)",
+             f"- recipe: `{args.recipe}` (seed, data mix, optimiser; the resolved config is in the JSON card)",
              "- data:"]
     if tracker_settings:
         lines.insert(-1, "- tracker settings of this model (over the paper/ATOM defaults of TrackerConfig): "

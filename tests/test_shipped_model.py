@@ -29,6 +29,21 @@ def test_bundled_head_matches_its_recorded_sha256():
     assert not net.training  # load_head returns the network ready for tracking
 
 
+def test_atom_baseline_is_bundled_and_verified():
+    """``atom-lite0`` (alias ``atom``): the paper's baseline head, shipped beside comet-lite0."""
+    path = zoo.bundled_weight_path("atom-lite0.safetensors")
+    if not path.is_file():
+        pytest.skip("atom-lite0 head not installed")
+    entry = zoo.get_entry("atom")
+    assert entry.name == "atom-lite0" and entry.head_sha256 == hashlib.sha256(path.read_bytes()).hexdigest()
+    tracker = load_tracker("atom")
+    assert tracker.head.is_atom and not tracker.head.config.has_cle_head
+    frames, box = _small_target_clip()
+    tracker.initialize(frames[0], box)
+    out = tracker.track(frames[1])
+    assert np.all(np.isfinite(out.box)) and out.state in ("tracked", "uncertain", "lost")
+
+
 def test_load_tracker_refuses_a_tampered_bundled_head(monkeypatch):
     entry = zoo.get_entry("comet-lite0")
     fake = "0" * 64
@@ -62,6 +77,13 @@ def test_corrupted_or_truncated_weights_give_a_clear_error(tmp_path, damage):
     bad.write_bytes(bytes(data))
     with pytest.raises(ValueError, match=str(bad.name)):
         load_tracker(str(bad))
+
+
+def _small_target_clip(frames: int = 2):
+    from comet_tracker.data.synthetic import SynthConfig, make_sequence
+
+    seq = make_sequence(SynthConfig.clean(width=320, height=240, min_target_size=14.0), seed=1, frames=frames)
+    return [seq.frame(i) for i in range(frames)], seq.boxes[0]
 
 
 def test_shipped_model_tracks_a_small_synthetic_target():

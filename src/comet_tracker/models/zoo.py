@@ -103,7 +103,7 @@ ZOO: dict[str, ZooEntry] = {
             variant="atom",
             backbone="efficientnet_lite0",
             head_file="atom-lite0.safetensors",
-            head_sha256=None,
+            head_sha256="689663d9927cd8e7e4f5ace0627545497c44d98b8bf38259e2efd42feeb25fff",
             licence=_LITE_LICENCE,
             training_data="see the model card (atom-lite0.json beside the weights)",
         ),
