@@ -338,12 +338,13 @@ def test_bench_command_prints_the_table(tmp_path):
 
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        rc = main(["bench", "--frames", "10", "--threads", "1"])
+        rc = main(["bench", "--frames", "10", "--threads", "1", "--set", "box_refinement_iter=2"])
     out = buf.getvalue()
     assert rc == 0
     for word in ("decode", "crop", "backbone", "classifier", "refinement", "rest", "total", "fps", "CSRT",
                  "speed ratio", "onnxruntime", "torch", "cores"):
         assert word in out, word
     assert "10 tracked frames" in out
+    assert "overrides: box_refinement_iter=2" in out and "n=2 iterations" in out
     if "RANDOM WEIGHTS" not in out:  # the trained head is installed
         assert "head: comet-lite0" in out

@@ -107,6 +107,7 @@ def add_bench(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--device", default="cpu")
     p.add_argument("--real", type=Path, default=None, help="also time a folder dataset (e.g. ../shared/data/real)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=_TRACKER_SET_HELP)
     p.set_defaults(func=_dispatch("comet_tracker.track.bench"))
 
 

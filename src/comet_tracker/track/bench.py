@@ -46,6 +46,7 @@ import cv2
 import numpy as np
 import torch
 
+from ..config import parse_overrides
 from ..data.sequence import read_image
 from .tracker import StageTimings, Tracker, load_tracker
 
@@ -415,8 +416,13 @@ def run_bench(
     seed: int = 1,
     csrt: bool = True,
     log: Callable[[str], None] = lambda s: None,
+    tracker_overrides: Optional[dict[str, Any]] = None,
 ) -> BenchReport:
-    """Measure everything the module docstring lists; ``log`` receives progress lines."""
+    """Measure everything the module docstring lists; ``log`` receives progress lines.
+
+    ``tracker_overrides``: ``TrackerConfig`` fields for the COMET tracker (``--set``), e.g. to time
+    ``box_refinement_iter=0`` or ``CG_iter=0`` against the defaults; the report names them.
+    """
     if not isinstance(frames, int) or frames < 2:
         raise ValueError(f"--frames: expected an integer >= 2, got {frames!r}")
     if threads is not None and (not isinstance(threads, int) or threads < 1):
@@ -428,10 +434,13 @@ def run_bench(
     overrides: dict[str, Any] = {}
     if threads is not None:
         overrides["backbone_threads"] = threads
+    overrides.update(tracker_overrides or {})
     with tempfile.TemporaryDirectory(prefix="comet-bench-") as tmp:
         folder = Path(tmp)
         log(f"loading {model} on {device} ...")
         tracker, note, make = load_bench_tracker(model, device, folder, **overrides)
+        if tracker_overrides:
+            note += "; overrides: " + ", ".join(f"{k}={v!r}" for k, v in tracker_overrides.items())
         sequential = make(overlap_stages=False)
         groups: list[tuple[str, list[FrameSource]]] = []
         log(f"rendering {frames + 1} synthetic 1280x720 frames (JPEG) ...")
@@ -550,6 +559,7 @@ def cli_main(args: argparse.Namespace) -> int:
         device=args.device,
         real=args.real,
         log=log,
+        tracker_overrides=dict(parse_overrides(getattr(args, "set", None) or [])),
     )
     print(format_report(report))
     return 0
