@@ -32,7 +32,7 @@ import threading
 import warnings
 from collections import OrderedDict
 from pathlib import Path
-from typing import Literal, Union
+from typing import Any, Callable, Literal, Union
 
 import numpy as np
 import torch
@@ -48,6 +48,7 @@ __all__ = [
     "make_session",
     "cached_export",
     "weights_digest",
+    "SessionCache",
 ]
 
 log = logging.getLogger(__name__)
@@ -176,6 +177,61 @@ def make_session(model: bytes, threads: int, spin: bool = False):
     return ort.InferenceSession(model, sess_options=opts, providers=["CPUExecutionProvider"])
 
 
+class SessionCache:
+    """ONNX Runtime sessions by input shape, with the fall-back policy both runners share.
+
+    ``get(key)`` returns the session for ``key``, building it with ``build(key)`` the first time, or
+    ``None`` when ``key`` runs in eager torch. A build failure (export, ONNX Runtime or verification)
+    raises when the caller asked for ``backend="onnx"``; the first failure of all calls ``give_up``
+    (the whole runner falls back to torch), a later one only sends that shape to torch. Thread-safe.
+    ``max_sessions`` keeps the most recently used ones (``None``: all).
+    """
+
+    def __init__(
+        self,
+        build: Callable[[Any], Any],
+        requested_backend: str,
+        give_up: Callable[[str], None],
+        owner: str,
+        label: str = "",
+        max_sessions: int | None = None,
+    ) -> None:
+        self._build = build
+        self._requested = requested_backend
+        self._give_up = give_up
+        self._owner = owner  # names the runner in warnings
+        self._label = label  # prefixes "backend='onnx'" in errors
+        self._max = max_sessions
+        self._sessions: OrderedDict = OrderedDict()
+        self._failed: set = set()
+        self._lock = threading.Lock()
+
+    def get(self, key: Any, describe: str) -> Any:
+        """``describe``: what failed, for the messages (e.g. ``"ONNX export/run at 288x288"``)."""
+        with self._lock:
+            if key in self._sessions:
+                self._sessions.move_to_end(key)
+                return self._sessions[key]
+            if key in self._failed:
+                return None
+            try:
+                session = self._build(key)
+            except Exception as e:  # export, ONNX Runtime or verification failure
+                reason = f"{describe} failed ({type(e).__name__}: {e})"
+                if self._requested == "onnx":
+                    raise RuntimeError(f"{self._label}backend='onnx': {reason}") from e
+                if not self._sessions and not self._failed:
+                    self._give_up(reason)
+                else:
+                    log.warning("%s: %s; this shape runs in eager torch", self._owner, reason)
+                self._failed.add(key)
+                return None
+            self._sessions[key] = session
+            while self._max is not None and len(self._sessions) > self._max:
+                self._sessions.popitem(last=False)
+            return session
+
+
 class BackboneRunner:
     """Run a frozen backbone with ONNX Runtime (or torch), with the backbone's own call signature.
 
@@ -233,9 +289,8 @@ class BackboneRunner:
             self.cache_dir = None
         else:
             self.cache_dir = Path(cache_dir)
-        self._sessions: OrderedDict[tuple[int, int], object] = OrderedDict()
-        self._failed: set[tuple[int, int]] = set()
-        self._lock = threading.Lock()
+        self._sessions = SessionCache(self._build_session, backend, self._give_up_onnx,
+                                      f"BackboneRunner({backbone.spec.name})", max_sessions=_MAX_SESSIONS)
         self._digest: str | None = None
         self._onnx_ok = backend != "torch"
         if self._onnx_ok:
@@ -306,28 +361,7 @@ class BackboneRunner:
         self._onnx_ok = False
 
     def _session(self, hw: tuple[int, int]):
-        with self._lock:
-            if hw in self._sessions:
-                self._sessions.move_to_end(hw)
-                return self._sessions[hw]
-            if hw in self._failed:
-                return None
-            try:
-                session = self._build_session(hw)
-            except Exception as e:  # export, ONNX Runtime or verification failure
-                reason = f"ONNX export/run at {hw[0]}x{hw[1]} failed ({type(e).__name__}: {e})"
-                if self.requested_backend == "onnx":
-                    raise RuntimeError(f"backend='onnx': {reason}") from e
-                if not self._sessions and not self._failed:
-                    self._give_up_onnx(reason)
-                else:
-                    log.warning("BackboneRunner(%s): %s; this size runs in eager torch", self.backbone.spec.name, reason)
-                self._failed.add(hw)
-                return None
-            self._sessions[hw] = session
-            while len(self._sessions) > _MAX_SESSIONS:
-                self._sessions.popitem(last=False)
-            return session
+        return self._sessions.get(hw, f"ONNX export/run at {hw[0]}x{hw[1]}")
 
     def _model_bytes(self, hw: tuple[int, int]) -> bytes:
         tag = ""

@@ -20,7 +20,6 @@ from __future__ import annotations
 import io
 import logging
 import os
-import threading
 import warnings
 from pathlib import Path
 from typing import Any, Literal, Mapping, Union
@@ -29,7 +28,14 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .backbone_runtime import cached_export, default_cache_dir, make_session, onnxruntime_available, weights_digest
+from .backbone_runtime import (
+    SessionCache,
+    cached_export,
+    default_cache_dir,
+    make_session,
+    onnxruntime_available,
+    weights_digest,
+)
 
 __all__ = ["TestFeatureRunner", "export_test_features_onnx"]
 
@@ -127,9 +133,7 @@ class TestFeatureRunner:
         self.verify = bool(verify)
         self.tolerance = float(tolerance)
         self.cache_dir: Path | None = default_cache_dir() if cache_dir == "auto" else (Path(cache_dir) if cache_dir else None)
-        self._sessions: dict[Shapes, Any] = {}
-        self._failed: set[Shapes] = set()
-        self._lock = threading.Lock()
+        self._sessions = SessionCache(self._build, backend, self._give_up, "TestFeatureRunner", label="head ")
         self._digest: str | None = None
         self._onnx_ok = backend != "torch"
         if self._onnx_ok:
@@ -187,25 +191,7 @@ class TestFeatureRunner:
         self._onnx_ok = False
 
     def _session(self, shapes: Shapes) -> Any:
-        with self._lock:
-            if shapes in self._sessions:
-                return self._sessions[shapes]
-            if shapes in self._failed:
-                return None
-            try:
-                session = self._build(shapes)
-            except Exception as e:  # export, ONNX Runtime or verification failure
-                reason = f"ONNX export/run of the test stream at {shapes} failed ({type(e).__name__}: {e})"
-                if self.requested_backend == "onnx":
-                    raise RuntimeError(f"head backend='onnx': {reason}") from e
-                if not self._sessions and not self._failed:
-                    self._give_up(reason)
-                else:
-                    log.warning("TestFeatureRunner: %s; these sizes run in eager torch", reason)
-                self._failed.add(shapes)
-                return None
-            self._sessions[shapes] = session
-            return session
+        return self._sessions.get(shapes, f"ONNX export/run of the test stream at {shapes}")
 
     def _build(self, shapes: Shapes) -> Any:
         tag = ""
