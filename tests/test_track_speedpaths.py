@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import sys
 
 import cv2
 import numpy as np
@@ -279,14 +280,15 @@ def run_tracker(tracker, frames, box):
     return outs
 
 
-def test_overlapped_pipeline_is_bit_identical_to_the_sequential_one(lite0):
+@pytest.mark.parametrize("delay", [0, 2])
+def test_overlapped_pipeline_is_bit_identical_to_the_sequential_one(lite0, delay):
     from comet_tracker.track.tracker import Tracker
 
     frames, box = moving_target_frames(12)
     net = random_net("comet", seed=2)
     results = {}
     for overlap in (False, True):
-        tr = Tracker(lite0, net, light_config(overlap_stages=overlap, head_backend="torch"))
+        tr = Tracker(lite0, net, light_config(overlap_stages=overlap, head_backend="torch", filter_update_delay=delay))
         outs = run_tracker(tr, frames, box)
         results[overlap] = (np.array([o.box for o in outs]), [o.score for o in outs], [o.state for o in outs],
                             tr.classifier.filter.clone(), tr.classifier.mem_weights.clone())
@@ -348,3 +350,85 @@ def test_bench_command_prints_the_table(tmp_path):
     assert "overrides: box_refinement_iter=2" in out and "n=2 iterations" in out
     if "RANDOM WEIGHTS" not in out:  # the trained head is installed
         assert "head: comet-lite0" in out
+
+
+@pytest.mark.parametrize("overlap", [False, True])
+def test_filter_update_delay_scores_with_the_filter_trained_d_frames_earlier(lite0, overlap):
+    """``filter_update_delay = d``: frame ``s`` is scored with the filter the classifier had after
+    frame ``s - 1 - d`` (ATOM: ``d = 0``), and the updates themselves still run in frame order."""
+    from comet_tracker.track.tracker import Tracker
+
+    d = 2
+    frames, box = moving_target_frames(12)
+    tr = Tracker(lite0, random_net("comet", seed=2), light_config(overlap_stages=overlap, head_backend="torch", filter_update_delay=d))
+    tr.initialize(frames[0], box)
+    after = {1: tr.classifier.filter}  # frame -> classifier filter once that frame's update ran
+    used = {}
+    for k, f in enumerate(frames[1:], start=2):
+        tr.track(f)
+        used[k] = tr._score_filter
+        tr.flush()  # the update of frame k (and all before it) has run
+        after[k] = tr.classifier.filter
+    tr.close()
+    changed = 0
+    for s_, filt in used.items():
+        src = max(1, s_ - 1 - d)
+        assert torch.equal(filt, after[src]), s_
+        changed += not torch.equal(after[src], after[max(1, s_ - 1)])
+    assert changed > 0  # the delay really made some frames use an older filter than ATOM would
+
+
+def test_reinitialising_with_classifier_updates_in_flight_starts_clean(lite0):
+    """A second ``initialize`` while delayed updates of the first sequence are queued: they finish
+    on the old classifier and the new sequence tracks exactly like a fresh tracker."""
+    from comet_tracker.track.tracker import Tracker
+
+    frames, box = moving_target_frames(10)
+    other, obox = moving_target_frames(6, seed=3, step=(-2.0, 1.0))
+    net = random_net("comet", seed=2)
+    cfg = light_config(head_backend="torch", filter_update_delay=3)
+    used = Tracker(lite0, net, cfg)
+    used.initialize(frames[0], box)
+    for f in frames[1:]:
+        used.track(f)
+    assert used._pending or used._deferred is not None
+    fresh = Tracker(lite0, net, cfg)
+    for tr in (used, fresh):
+        tr.initialize(other[0], obox)
+    a = [used.track(f) for f in other[1:]]
+    b = [fresh.track(f) for f in other[1:]]
+    assert [o.state for o in a] == [o.state for o in b]
+    assert np.array_equal(np.array([o.box for o in a]), np.array([o.box for o in b]))
+    used.close()
+    fresh.close()
+
+
+def test_filter_update_delay_is_checked():
+    from comet_tracker.config import ConfigError
+    from comet_tracker.track.config import TrackerConfig
+
+    with pytest.raises(ConfigError, match="filter_update_delay"):
+        TrackerConfig(filter_update_delay=-1)
+    with pytest.raises(ConfigError, match="filter_update_delay"):
+        TrackerConfig(filter_update_delay=1.5)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread nice values are Linux-only")
+def test_delayed_filter_updates_run_on_a_low_priority_thread(lite0):
+    """With ``filter_update_delay > 0`` the CG thread takes only idle cycles (nice 19); with 0 it
+    keeps the process priority, as the next frame waits for it."""
+    import os
+    import threading
+
+    from comet_tracker.track.tracker import Tracker
+
+    def nice_of_training_thread(delay):
+        tr = Tracker(lite0, random_net("comet", seed=2), light_config(head_backend="torch", filter_update_delay=delay))
+        fut = tr._submit(lambda: os.getpriority(os.PRIO_PROCESS, threading.get_native_id()), training=True)
+        value = fut.result()
+        tr.close()
+        return value
+
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    assert nice_of_training_thread(0) == base
+    assert nice_of_training_thread(1) == 19

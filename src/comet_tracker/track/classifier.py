@@ -625,9 +625,10 @@ class OnlineClassifier:
         return f, P
 
     # ------------------------------------------------------------------ per frame
-    def scores(self, z: Tensor) -> Tensor:
-        """Raw scores ``(H, W)`` of one projected sample ``z (1, Cout, H, W)`` (no activation)."""
-        s = apply_filter(z, self.filter)[0, 0]
+    def scores(self, z: Tensor, filt: Optional[Tensor] = None) -> Tensor:
+        """Raw scores ``(H, W)`` of one projected sample ``z (1, Cout, H, W)`` (no activation), with
+        ``filt`` or, by default, the current filter (``filter_update_delay`` scores with an older one)."""
+        s = apply_filter(z, self.filter if filt is None else filt)[0, 0]
         if self.output_window is not None:
             s = s * self.output_window
         return s

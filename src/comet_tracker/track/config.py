@@ -158,6 +158,15 @@ class TrackerConfig:
             in-loop scores (spec Q10; False = Algorithm 2 / ATOM).
         maximal_aspect_ratio: refined boxes with ``w/h`` outside ``(1/r, r)`` are dropped.
 
+    Asynchronous filter update (beyond the paper and ATOM; ``0`` is their behaviour)
+        filter_update_delay: frames by which a filter CG result is applied late. ATOM (``0``) scores
+            frame ``t+1`` with the filter trained at the end of frame ``t``, so frame ``t+1`` waits for
+            that CG (46-75 ms on 2 CPU cores every ``train_skipping`` frames, more on hard negatives).
+            With ``d > 0`` the sample-memory updates and CG runs still happen in ATOM's order, on a
+            training thread of their own, but the filter from the end of frame ``t`` is first used
+            to score frame ``t+1+d``; until then frames are scored with the previous filter. Results
+            depend on ``d`` only, never on thread timing (``overlap_stages=False`` gives the same boxes).
+
     Occlusion handling (beyond the paper and ATOM; ``"none"`` is their behaviour)
         lost_motion_model: where the search region goes while the target is lost. ``"none"`` (ATOM):
             it stays where the target was last found, so a target that keeps moving behind an
@@ -227,6 +236,7 @@ class TrackerConfig:
     fletcher_reeves: bool = False
     standard_alpha: bool = True
     CG_forgetting_rate: Optional[float] = None
+    filter_update_delay: int = 0
     # -- sample memory and labels
     learning_rate: float = 0.01
     hard_negative_learning_rate: float = 0.02
@@ -306,7 +316,7 @@ class TrackerConfig:
         if self.score_upsample_factor < 1.0 / 16:
             raise ConfigError(f"score_upsample_factor: expected >= 1/16, got {self.score_upsample_factor!r}")
         for name in ("init_GN_iter", "init_CG_iter", "post_init_CG_iter", "CG_iter", "hard_negative_CG_iter",
-                     "num_init_random_boxes", "box_refinement_iter", "debug"):
+                     "num_init_random_boxes", "box_refinement_iter", "debug", "filter_update_delay"):
             _count(name, getattr(self, name))
         for name in ("compressed_dim", "train_skipping", "iounet_k"):
             _count(name, getattr(self, name), minimum=1)

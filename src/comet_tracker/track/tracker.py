@@ -22,12 +22,13 @@ Per frame (spec 4.11):
 
 Execution (``TrackerConfig`` runtime fields; the computation is the same either way): the backbone
 and the head's test stream run in ONNX Runtime, the refinement's box gradients are computed in
-closed form (:mod:`comet_tracker.models.box_gradients`), and with ``overlap_stages`` a worker thread
-takes the work that nothing is waiting for: the test stream while the classifier localises, and the
-sample-memory update and filter CG of frame ``t`` while frame ``t+1`` is cropped and run through the
-backbone (the filter is first read to score frame ``t+1``, so that frame's result is exactly the
-sequential one). Torch ops
-release the GIL and so do ONNX Runtime and OpenCV, so on two cores the stages really overlap.
+closed form (:mod:`comet_tracker.models.box_gradients`), and with ``overlap_stages`` two worker threads
+take the work that nothing is waiting for: one the test stream while the classifier localises, the
+other the sample-memory update and filter CG of frame ``t`` while frame
+``t+1`` is cropped and run through the backbone (the filter is first read to score frame ``t+1``, so
+that frame's result is exactly the sequential one; ``filter_update_delay`` lets it run on through
+later frames, at the lowest CPU priority). Torch ops release the GIL and so do ONNX Runtime and OpenCV, so on two cores the
+stages really overlap.
 
 One continuous box convention everywhere (``geometry.CropTransform``): the crop is centred exactly
 on the target centre ``x + w/2``; there is no ``(w-1)/2`` and no integer rounding of positions.
@@ -37,7 +38,10 @@ from __future__ import annotations
 
 import math
 import os
+import sys
+import threading
 import time
+from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
@@ -175,6 +179,21 @@ def _torch_threads(n: Optional[int]) -> Iterator[None]:
         torch.set_num_threads(before)
 
 
+def _lower_thread_priority() -> None:
+    """Give the calling thread the lowest CPU priority (Linux: per-thread nice 19; elsewhere a no-op).
+
+    The classifier's training thread runs the filter CG, which is only needed ``filter_update_delay``
+    frames later: at low priority it takes the cycles the frame's single-threaded stages leave idle
+    instead of slowing the two-threaded backbone pass. Results do not depend on it (only timing).
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+    except (AttributeError, OSError):  # pragma: no cover - restricted sandboxes
+        pass
+
+
 def default_backbone_threads() -> int:
     """ONNX Runtime threads for the backbone when ``backbone_threads`` is unset.
 
@@ -297,25 +316,41 @@ class Tracker:
                 backend = "torch"  # ONNX Runtime's CPU build; the head already runs where it is
             self._test_stream = TestFeatureRunner(self.head, backend=backend, threads=1)
         self._box_head: Any = None  # closed-form refinement predictor, per sequence (initialize)
-        self._pool: Optional[ThreadPoolExecutor] = None
+        self._pool: Optional[ThreadPoolExecutor] = None  # the head's test stream
+        self._train_pool: Optional[ThreadPoolExecutor] = None  # memory updates and filter CG, in order
+        self._cpu_lock = threading.Lock()
         # the previous frame's memory update and filter CG, run at the start of the next (overlap_stages)
         self._deferred: Optional[tuple[Optional[Tensor], tuple[float, float], bool, int]] = None
+        # classifier updates in flight or done, oldest first: (frame whose scoring first uses the
+        # resulting filter, future of that filter); see ``filter_update_delay``
+        self._pending: deque[tuple[int, Future]] = deque()
+        self._score_filter: Optional[Tensor] = None  # the filter this frame is scored with
         self.timings = StageTimings(self.device)
         self.debug_info: dict[str, Any] = {}
         self._initialized = False
 
-    # ------------------------------------------------------------------ worker thread
-    def _submit(self, fn: Callable[..., Any], *args: Any) -> Future:
-        """Run ``fn(*args)`` on the tracker's worker thread, with the calling stages' torch settings.
+    # ------------------------------------------------------------------ worker threads
+    def _submit(self, fn: Callable[..., Any], *args: Any, training: bool = False) -> Future:
+        """Run ``fn(*args)`` on a worker thread, with the calling stages' torch settings.
 
-        Torch's thread count and grad mode are per thread, so the worker sets them itself: the
-        same ``small_op_threads`` and ``no_grad`` as the sequential path, hence the same kernels and
-        bit-identical results.
+        Two single-thread workers: one for the head's test stream, one (``training``) for the
+        classifier's memory updates and filter CG, which therefore run in submission order and never
+        make the test stream queue behind a long CG. Torch's thread count and grad mode are per
+        thread, so a worker sets them itself: the same ``small_op_threads`` and ``no_grad`` as the
+        sequential path, hence the same kernels and bit-identical results.
         """
-        if self._pool is None:
-            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="comet-tracker")
+        if training:
+            if self._train_pool is None:
+                # low priority only when the result is not needed by the very next frame
+                low = _lower_thread_priority if self.config.filter_update_delay > 0 else None
+                self._train_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="comet-tracker-train", initializer=low)
+            pool = self._train_pool
+        else:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="comet-tracker")
+            pool = self._pool
         n = self.config.small_op_threads
-        timings = self.timings
+        timings, lock = self.timings, self._cpu_lock
 
         def task() -> Any:
             c0 = time.thread_time()
@@ -323,15 +358,23 @@ class Tracker:
                 with _torch_threads(n), torch.no_grad():
                     return fn(*args)
             finally:
-                timings.worker_cpu_seconds += time.thread_time() - c0
+                with lock:
+                    timings.worker_cpu_seconds += time.thread_time() - c0
 
-        return self._pool.submit(task)
+        return pool.submit(task)
+
+    def _wait_pending(self) -> None:
+        """Block until every classifier update in flight has finished (their results stay queued)."""
+        for _, fut in self._pending:
+            fut.exception()
 
     def close(self) -> None:
-        """Stop the worker thread (a later ``track`` starts a new one). Optional: it also ends with the tracker."""
-        pool, self._pool = self._pool, None
-        if pool is not None:
-            pool.shutdown(wait=True)
+        """Stop the worker threads (a later ``track`` starts new ones). Optional: they also end with the tracker."""
+        for name in ("_pool", "_train_pool"):
+            pool = getattr(self, name)
+            setattr(self, name, None)
+            if pool is not None:
+                pool.shutdown(wait=True)
 
     def _test_features(self, feats: Mapping[str, Tensor]) -> Any:
         """The head's test stream on this frame's backbone maps (ONNX Runtime or torch)."""
@@ -418,6 +461,8 @@ class Tracker:
     def _initialize(self, image: np.ndarray, box_xywh: Any) -> None:
         t_start = time.perf_counter()
         self._initialized = False  # a failed initialisation must not leave a half-reset sequence behind
+        self._wait_pending()  # the previous sequence's updates must not run into this one
+        self._pending.clear()
         self._deferred = None
         self._box_head = None
         cfg = self.config
@@ -468,6 +513,7 @@ class Tracker:
             )
             x = self.classifier.prepare(fmap.clone())
             self.classifier.initialize(x, torch.from_numpy(shifts), float(np.prod(self.base_target_sz)))
+            self._score_filter = self.classifier.filter
         with self.timings.stage("refinement", stages), torch.no_grad(), _torch_threads(cfg.small_op_threads):
             if self.head is not None:
                 self.modulation = self._modulation(feats, T, box, shifts)
@@ -532,15 +578,16 @@ class Tracker:
         staged_before = tm.staged_seconds()
         staged_cpu_before = tm.staged_seconds(cpu=True)
         overlap = bool(cfg.overlap_stages)
-        training: Optional[Future] = None
         test_future: Optional[Future] = None
         try:
             with tm.stage("crop"), _torch_threads(cfg.small_op_threads):
                 img = self._check_image(image, first=False)
                 if self._deferred is not None:
-                    # the previous frame's memory update and filter CG, next to this frame's crop and backbone
-                    training = self._submit(self._update_classifier, *self._deferred)
-                    self._deferred = None
+                    # the previous frame's memory update and filter CG, next to this frame's crop and
+                    # backbone (and, with filter_update_delay, the next frames too)
+                    args, self._deferred = self._deferred, None
+                    due = self.frame_num + 1 + cfg.filter_update_delay
+                    self._pending.append((due, self._submit(self._update_classifier, self.classifier, *args, training=True)))
                 self.frame_num += 1
                 pos_before = self.pos.copy()
                 T = self._crop_transform()
@@ -552,11 +599,10 @@ class Tracker:
             with tm.stage("classifier"), torch.inference_mode(), _torch_threads(cfg.small_op_threads):
                 clf = self.classifier
                 z = clf.project(clf.prepare(feats[cfg.classifier_feature]))
-                if training is not None:
-                    training.result()  # the filter this frame is scored with
-                    training = None
+                while self._pending and self._pending[0][0] <= self.frame_num:
+                    self._score_filter = self._pending.popleft()[1].result()  # the filter this frame is scored with
                 if cfg.use_classifier:
-                    loc = clf.localize(clf.scores(z), tuple(self.target_sz / self.target_scale), self.crop_size)
+                    loc = clf.localize(clf.scores(z, self._score_filter), tuple(self.target_sz / self.target_scale), self.crop_size)
                 else:
                     loc = Localization("normal", (0.0, 0.0), self.last_score)
             flag = loc.flag
@@ -591,16 +637,18 @@ class Tracker:
                     cg_iter = cfg.CG_iter
                 else:
                     cg_iter = 0
-                if overlap:
-                    if sample is not None or cg_iter > 0:
+                if sample is not None or cg_iter > 0:
+                    if overlap:
                         self._deferred = (sample, d, hard, cg_iter)  # runs at the start of the next frame
-                else:
-                    self._update_classifier(sample, d, hard, cg_iter)
-        finally:
+                    else:
+                        self._run_update_now((sample, d, hard, cg_iter))
+        except BaseException:
             # never leave work running into the caller's code (or the next call) on an error path
-            for fut in (training, test_future):
-                if fut is not None:
-                    fut.exception()
+            self._wait_pending()
+            raise
+        finally:
+            if test_future is not None:
+                test_future.exception()
         score = float(loc.score) if math.isfinite(loc.score) else 0.0
         self.last_score = score
         out = TrackOutput(self._motion_update(flag, pos_before), score, STATE_OF_FLAG[flag])
@@ -634,23 +682,44 @@ class Tracker:
         self._held_box = None
         return self._output_box()
 
-    def _update_classifier(self, sample: Optional[Tensor], displacement: tuple[float, float], hard: bool, cg_iter: int) -> None:
-        """End of a frame for the classifier: store the sample (if any), then ``cg_iter`` filter CG iterations."""
+    @staticmethod
+    def _update_classifier(
+        clf: OnlineClassifier, sample: Optional[Tensor], displacement: tuple[float, float], hard: bool, cg_iter: int
+    ) -> Optional[Tensor]:
+        """End of a frame for the classifier: store the sample (if any), then ``cg_iter`` filter CG
+        iterations; returns the filter after them (``clf`` is bound when the update is queued, so
+        a re-initialisation cannot redirect it)."""
         if sample is not None:
-            self.classifier.update_memory(sample, displacement, hard_negative=hard)
+            clf.update_memory(sample, displacement, hard_negative=hard)
         if cg_iter > 0:
-            self.classifier.train(cg_iter)
+            clf.train(cg_iter)
+        return clf.filter
+
+    def _run_update_now(self, args: tuple[Optional[Tensor], tuple[float, float], bool, int]) -> None:
+        """The current frame's classifier update in the calling thread, after the queued ones; its
+        filter is due ``1 + filter_update_delay`` frames later, as in the overlapped order."""
+        self._wait_pending()
+        done: Future = Future()
+        with torch.no_grad(), _torch_threads(self.config.small_op_threads):
+            done.set_result(self._update_classifier(self.classifier, *args))
+        self._pending.append((self.frame_num + 1 + self.config.filter_update_delay, done))
 
     def flush(self) -> None:
-        """Apply the classifier update the last frame deferred (``overlap_stages``); ``track`` does it itself.
+        """Finish every classifier update queued so far (``overlap_stages``, ``filter_update_delay``);
+        ``track`` does it itself.
 
-        Only for code that inspects ``tracker.classifier`` between frames and wants the state the
-        sequential order would have: the next ``track`` call gives identical results either way.
+        Only for code that inspects ``tracker.classifier`` (memory, ``classifier.filter``) between
+        frames and wants the state the sequential order would have: the next ``track`` call gives
+        identical results either way, as the filter used for scoring still changes at the frame
+        ``filter_update_delay`` sets.
         """
-        if self._deferred is not None and self._initialized:
+        if not self._initialized:
+            return
+        if self._deferred is not None:
             args, self._deferred = self._deferred, None
-            with torch.no_grad(), _torch_threads(self.config.small_op_threads):
-                self._update_classifier(*args)
+            self._run_update_now(args)
+        else:
+            self._wait_pending()
 
     def _refine(self, test: Any, T: CropTransform, update_scale: bool) -> RefineResult:
         """Algorithm 2 in this frame's crop on the head's ``test`` features; updates ``pos`` (and the
