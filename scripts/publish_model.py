@@ -122,7 +122,7 @@ def main() -> None:
         for name, e in evals.items():
             o = e["overall"]
             lines.append(f"| {name} | {o['precision']:.3f} | {o['norm_precision']:.3f} | {o['success_rate']:.3f} | "
-                         f"{o['auc']:.3f} | {o.get('fps') or 0:.1f} |")
+                         f"{o['auc']:.3f} | " + (f"{o['fps']:.1f}" if o.get("fps") is not None else "-") + " |")
     if args.note:
         lines += ["", args.note]
     (WEIGHTS / f"{args.name}.md").write_text("\n".join(lines) + "\n")

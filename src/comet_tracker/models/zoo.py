@@ -93,7 +93,7 @@ ZOO: dict[str, ZooEntry] = {
             backbone="efficientnet_lite0",
             head_file="comet-lite0.safetensors",
             # Recorded when the trained head is published into src/comet_tracker/weights/.
-            head_sha256="3183f57d0bbefaabffcbd149a5be6f3c0132643ad28c66a13a92cf8b3cec02ca",
+            head_sha256="186e2f828448958a5433bc9a9a17f42ca7cb30516a517d4a6415975e718e7606",
             licence=_LITE_LICENCE,
             training_data="see the model card (comet-lite0.json beside the weights)",
         ),
