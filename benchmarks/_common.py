@@ -1,27 +1,15 @@
-"""What the benchmark scripts share: the machine description printed with every number, and timing.
+"""What the benchmark scripts share: timing (the machine description printed with every number is
+``comet_tracker.track.bench.cpu_model``, the same one ``comet-tracker bench`` and the model cards use).
 
 Imported as ``_common`` by the scripts beside it (run as ``python benchmarks/<name>.py``).
 """
 from __future__ import annotations
 
-import platform
 import statistics
 import time
 from typing import Callable, Optional
 
 import torch
-
-
-def cpu_name() -> str:
-    """The CPU model (from ``/proc/cpuinfo`` where there is one), for the header of every result."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def time_ms(

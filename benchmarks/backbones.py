@@ -13,10 +13,11 @@ import argparse
 import time
 
 import torch
-from _common import cpu_name, time_ms
+from _common import time_ms
 
 from comet_tracker.models import BackboneRunner, build_backbone, list_backbones
 from comet_tracker.models.backbone_runtime import onnxruntime_available
+from comet_tracker.track.bench import cpu_model
 
 
 def main() -> None:
@@ -33,7 +34,7 @@ def main() -> None:
 
         ort_version = onnxruntime.__version__
     print(
-        f"backbone benchmark | {cpu_name()} | threads {torch.get_num_threads()} | torch {torch.__version__} | "
+        f"backbone benchmark | {cpu_model()} | threads {torch.get_num_threads()} | torch {torch.__version__} | "
         f"onnxruntime {ort_version} | input 1x3x{args.size}x{args.size}"
     )
     x = torch.rand(1, 3, args.size, args.size, generator=torch.Generator().manual_seed(0))

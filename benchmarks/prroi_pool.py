@@ -11,9 +11,10 @@ from __future__ import annotations
 import argparse
 
 import torch
-from _common import cpu_name, time_ms
+from _common import time_ms
 
 from comet_tracker.ops import prroi_pool2d, prroi_pool2d_grouped
+from comet_tracker.track.bench import cpu_model
 
 
 def _random_boxes(gen: torch.Generator, shape: tuple[int, ...], crop: float, device: torch.device) -> torch.Tensor:
@@ -32,7 +33,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     gen = torch.Generator().manual_seed(0)
-    print(f"PrRoIPool benchmark | torch {torch.__version__} | {cpu_name()} | threads {torch.get_num_threads()} | device {device}")
+    print(f"PrRoIPool benchmark | torch {torch.__version__} | {cpu_model()} | threads {torch.get_num_threads()} | device {device}")
 
     # Training shape: grouped path (what the network calls) and the contract path on the same rois.
     B, n, C, H, W, bins, stride = 64, 16, 256, 36, 36, 5, 8

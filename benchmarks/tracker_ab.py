@@ -24,10 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from _common import cpu_name
 from comet_tracker.config import parse_overrides
 from comet_tracker.data.sequence import read_image
-from comet_tracker.track.bench import folder_sources, load_bench_tracker, synthetic_sources
+from comet_tracker.track.bench import cpu_model, folder_sources, load_bench_tracker, synthetic_sources
 
 
 def parse_variant(text: str) -> dict:
@@ -68,7 +67,7 @@ def main(argv: list[str]) -> int:
         for tr in trackers:
             tr.close()
     n_frames = sum(len(f) - 1 for f, _ in data)
-    print(f"{cpu_name()}; {len(data)} sequence(s), {n_frames} frames each round, {args.rounds} rounds; {note}")
+    print(f"{cpu_model()}; {len(data)} sequence(s), {n_frames} frames each round, {args.rounds} rounds; {note}")
     ratio = wall / wall[..., :1]
     for i, text in enumerate(args.variants):
         ms = float(wall[..., i].mean())
