@@ -24,11 +24,11 @@ Execution (``TrackerConfig`` runtime fields; the computation is the same either 
 and the head's test stream run in ONNX Runtime, the refinement's box gradients are computed in
 closed form (:mod:`comet_tracker.models.box_gradients`), and with ``overlap_stages`` two worker threads
 take the work that nothing is waiting for: one the test stream while the classifier localises, the
-other the sample-memory update and filter CG of frame ``t`` while frame
-``t+1`` is cropped and run through the backbone (the filter is first read to score frame ``t+1``, so
-that frame's result is exactly the sequential one; ``filter_update_delay`` lets it run on through
-later frames, at the lowest CPU priority). Torch ops release the GIL and so do ONNX Runtime and OpenCV, so on two cores the
-stages really overlap.
+other the sample-memory update and filter CG of frame ``t`` while frame ``t+1`` is cropped and run
+through the backbone (the filter is first read to score frame ``t+1``, so that frame's result is
+exactly the sequential one; ``filter_update_delay`` lets it run on through later frames, at the
+lowest CPU priority). Torch ops release the GIL and so do ONNX Runtime and OpenCV, so on two cores
+the stages really overlap.
 
 One continuous box convention everywhere (``geometry.CropTransform``): the crop is centred exactly
 on the target centre ``x + w/2``; there is no ``(w-1)/2`` and no integer rounding of positions.
