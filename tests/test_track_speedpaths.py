@@ -301,8 +301,17 @@ def test_overlapped_pipeline_is_bit_identical_to_the_sequential_one(lite0, delay
 
 
 def test_fast_tracker_follows_the_reference_tracker(lite0):
-    """Closed-form gradients + the ONNX test stream vs autograd + eager torch, frame by frame."""
+    """Closed-form gradients + the ONNX test stream vs autograd + eager torch, stage by stage, inside
+    two real trackers on the same frames.
+
+    Each stage is compared to a float tolerance on the same inputs: the reference modulation, the
+    head's test features of the same backbone maps, and the IoU / CLE values and box gradients of
+    the same boxes. End-to-end boxes are not compared: with a random-weight head the refinement
+    picks among near-tied boxes, and which one wins depends on the CPU's float rounding (AVX2 vs
+    AVX-512 kernels), not on the fast paths.
+    """
     pytest.importorskip("onnxruntime")
+    from comet_tracker.geometry import sample_crop
     from comet_tracker.track.tracker import Tracker
 
     frames, box = moving_target_frames(6, seed=1)
@@ -312,11 +321,28 @@ def test_fast_tracker_follows_the_reference_tracker(lite0):
     assert fast._test_stream.backend == "onnx" and ref._box_head is None
     ref.initialize(frames[0], box)
     fast.initialize(frames[0], box)
-    assert fast._box_head is not None
-    for f in frames[1:4]:  # a few frames: float-level differences may reorder near-tied boxes later on
-        a, b = ref.track(f), fast.track(f)
-        assert a.state == b.state
-        assert np.allclose(a.box, b.box, atol=1e-2), (a.box, b.box)
+    assert fast._box_head is not None and ref._box_head is None
+    for a, b in zip(ref.modulation, fast.modulation):
+        assert float((a - b).abs().max()) <= 1e-5 * max(1.0, float(a.abs().max()))
+    kind = fast.config.cle_objective
+    for f in frames[1:4]:
+        T = fast._crop_transform()
+        with torch.no_grad():
+            feats = fast.backbone(fast._to_tensor(sample_crop(f, T)[None]))
+        want = ref._test_features(feats)
+        got = fast._test_features(feats)
+        for g, w in zip(got if isinstance(got, tuple) else (got,), want if isinstance(want, tuple) else (want,)):
+            assert g.shape == w.shape
+            assert float((g - w).abs().max()) <= 1e-4 * max(1.0, float(w.abs().max()))
+        init = np.concatenate([fast.pos - fast.target_sz / 2.0, fast.target_sz])
+        boxes = jitter_boxes(torch.tensor(T.box_to_crop(init), dtype=torch.float32), 10, 0.1, 0.5, torch.Generator().manual_seed(0))
+        iou, cle, g_iou, g_cle = autograd_reference(ref.head, ref.modulation, want, boxes, kind)
+        r = fast._box_head.bind(got).value_and_box_grad(boxes, cle_kind=kind)
+        assert float(g_iou.abs().max()) > 0
+        assert rel(r.iou, iou) < 1e-3 and rel(r.g_iou, g_iou) < 1e-3
+        assert rel(r.cle, cle) < 1e-3 and rel(r.g_cle, g_cle) < 1e-3
+        a, b = ref.track(f), fast.track(f)  # both keep running on their own paths
+        assert np.all(np.isfinite(a.box)) and np.all(np.isfinite(b.box))
     fast.close()
 
 

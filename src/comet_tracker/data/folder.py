@@ -8,9 +8,20 @@ Layout (architecture.md, "The folder dataset")::
                                          marks the target absent
     ROOT/<seq>/attributes.json|.txt      optional sequence attributes (see annotations.read_attributes_file)
 
-``ROOT`` may also be one sequence folder itself. ``../shared/data/train/`` and ``../shared/data/real/``
-are in this layout (their ``README.md``, ``manifest.json`` and per-sequence ``source.txt`` are
-ignored). A ground truth of a single row on a longer sequence is a first-frame-only annotation (a
+    ROOT/<seq>/crops.txt                 optional: the sequence is stored as crops around the target
+                                         (a ``#`` header, then per image
+                                         ``source_frame_index,x0,y0,scale,frame_width,frame_height``)
+
+``ROOT`` may also be one sequence folder itself. Sequence folders' ``README.md``, ``manifest.json``
+and ``source.txt`` are ignored.
+
+A sequence with ``crops.txt`` is a training sequence cut around its target: ground truth is in crop
+pixels, and ``Sequence.extra["frame_numbers"]`` holds each image's frame number in the source video,
+so that the pair sampler measures frame gaps in source frames (image ``i`` and ``i + 1`` may be many
+source frames apart); ``extra["crops"]`` keeps the ``(N, 5)`` rows ``x0, y0, scale, frame_w, frame_h``
+that map a crop box back to the frame (:func:`crop_box_to_frame`). Its row count must equal the
+ground truth's, or the sequence is refused with an error naming the file. Such sequences are for
+pair sampling only: the window follows the target, so tracking metrics on them mean nothing. A ground truth of a single row on a longer sequence is a first-frame-only annotation (a
 user's own clip with just an init box) and is padded with absent rows; any other count mismatch is
 truncated to the shorter with a ``DatasetWarning``, as OTB does.
 """
@@ -18,6 +29,8 @@ from __future__ import annotations
 
 from pathlib import Path
 from typing import Any, Iterable, Optional, Sequence as Seq
+
+import numpy as np
 
 from .annotations import (
     align_frames_and_boxes,
@@ -32,10 +45,61 @@ from .annotations import (
 )
 from .sequence import Sequence
 
-__all__ = ["load", "read_sequence_folder", "is_sequence_folder", "GT_NAMES", "ATTRIBUTE_FILES"]
+__all__ = [
+    "load",
+    "read_sequence_folder",
+    "is_sequence_folder",
+    "read_crops_file",
+    "crop_box_to_frame",
+    "GT_NAMES",
+    "ATTRIBUTE_FILES",
+    "CROPS_FILE",
+]
 
 GT_NAMES = ("groundtruth.txt", "groundtruth_rect.txt")
 ATTRIBUTE_FILES = ("attributes.json", "attributes.txt")
+CROPS_FILE = "crops.txt"
+
+
+def read_crops_file(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Read a ``crops.txt``: ``(frame_numbers (N,) int64, crops (N, 5) float64 x0, y0, scale, W, H)``.
+
+    Lines starting with ``#`` and blank lines are skipped. A malformed line, a non-positive or
+    non-finite scale or frame size, or frame numbers that do not increase raise ``ValueError``
+    naming the file and line.
+    """
+    p = Path(path)
+    numbers: list[int] = []
+    rows: list[list[float]] = []
+    for lineno, line in enumerate(p.read_text(encoding="utf-8").splitlines(), start=1):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        parts = [t for t in text.replace("\t", ",").replace(" ", ",").split(",") if t]
+        try:
+            if len(parts) != 6:
+                raise ValueError(f"expected 6 values, got {len(parts)}")
+            frame_no = int(parts[0])
+            vals = [float(v) for v in parts[1:]]
+        except ValueError as exc:
+            raise ValueError(f"{p}:{lineno}: expected 'source_frame_index,x0,y0,scale,frame_width,frame_height' ({exc})") from None
+        if not all(np.isfinite(vals)) or vals[2] <= 0 or vals[3] <= 0 or vals[4] <= 0:
+            raise ValueError(f"{p}:{lineno}: scale and frame size must be finite and positive, got {text!r}")
+        if numbers and frame_no <= numbers[-1]:
+            raise ValueError(f"{p}:{lineno}: source frame numbers must increase ({numbers[-1]} then {frame_no})")
+        numbers.append(frame_no)
+        rows.append(vals)
+    if not rows:
+        raise ValueError(f"{p}: no crop rows")
+    return np.asarray(numbers, dtype=np.int64), np.asarray(rows, dtype=np.float64)
+
+
+def crop_box_to_frame(boxes: np.ndarray, crops: np.ndarray) -> np.ndarray:
+    """Map ``(N, 4)`` crop-pixel xywh boxes to frame pixels with ``(N, 5)`` ``crops.txt`` rows."""
+    b = np.asarray(boxes, dtype=np.float64)
+    c = np.asarray(crops, dtype=np.float64)
+    s = c[:, 2:3]
+    return np.concatenate([c[:, 0:2] + b[:, 0:2] / s, b[:, 2:4] / s], axis=1)
 
 
 def _find_gt(seq_dir: Path, gt_names: Seq[str]) -> Optional[Path]:
@@ -75,12 +139,24 @@ def read_sequence_folder(
         )
     frames = list_frames(seq_dir / img_dir, what=f"{dataset} sequence {seq_name!r}")
     boxes = read_boxes(gt)
+    extra: dict[str, Any] = {"groundtruth_file": gt}
+    crops_path = seq_dir / CROPS_FILE
+    if crops_path.is_file():
+        numbers, crops = read_crops_file(crops_path)
+        if len(numbers) != boxes.shape[0] or len(numbers) != len(frames):
+            raise ValueError(
+                f"{crops_path}: {len(numbers)} crop rows, but {gt} has {boxes.shape[0]} rows and "
+                f"{seq_dir / img_dir} has {len(frames)} images; a crop sequence needs one of each per image"
+            )
+        extra["frame_numbers"] = numbers
+        extra["crops"] = crops
+        extra["crops_file"] = crops_path
     if boxes.shape[0] == 1 and len(frames) > 1:
         boxes = pad_boxes(boxes, len(frames))
     frames, boxes, _ = align_frames_and_boxes(seq_name, frames, boxes, gt_path=gt)
     attributes = read_optional_attributes(seq_dir, attribute_files)
     return Sequence(name=seq_name, frames=frames, boxes=boxes, dataset=dataset, attributes=attributes,
-                    extra={"groundtruth_file": gt})
+                    extra=extra)
 
 
 def load(

@@ -6,7 +6,10 @@ frames, and the test frame uniformly among the visible frames with index in ``[r
 ref + max_gap)`` (paper: maximum gap zeta = 50). The test frame may precede the reference and may be
 the reference itself, as in ATOM. Because the reference itself is always a candidate, ATOM's
 widening of the window after a failed draw never triggers with one test frame, so it is not needed.
-One-frame datasets (detection images) give the same image for both frames.
+One-frame datasets (detection images) give the same image for both frames. Sequences stored as crops
+around the target keep only every k-th source frame; for them (``Sequence.extra["frame_numbers"]``)
+the gap is measured in source frame numbers, so zeta means the same time span in every dataset.
+Absent frames (NaN ground truth) are never drawn as reference or test.
 
 ATOM redraws a sequence until it has more than 4 visible frames and at least 20 frames; drawing
 uniformly among the sequences that pass is the same distribution, so they are filtered once here.
@@ -125,6 +128,7 @@ class PairSampler:
         self.probabilities = w / w.sum()
         self.sequences: list[list[Sequence]] = []
         self.visible: list[list[np.ndarray]] = []
+        self.frame_numbers: list[list[np.ndarray]] = []  # per visible frame: its source frame number
         self.is_image: list[bool] = []
         self.dropped: list[int] = []
         for name, seqs in zip(names, datasets):
@@ -132,7 +136,7 @@ class PairSampler:
             if not seqs:
                 raise ValueError(f"dataset {name!r}: no sequences (check its root, split and sequence list)")
             image = self._is_image_dataset(name, seqs)
-            kept, vis = [], []
+            kept, vis, nums = [], [], []
             for s in seqs:
                 v = np.flatnonzero(s.visible)
                 if image:
@@ -142,6 +146,8 @@ class PairSampler:
                 if ok:
                     kept.append(s)
                     vis.append(v)
+                    fn = s.extra.get("frame_numbers")
+                    nums.append(np.asarray(fn, dtype=np.int64)[v] if fn is not None else v.astype(np.int64))
             dropped = len(seqs) - len(kept)
             if not kept:
                 need = (
@@ -154,6 +160,7 @@ class PairSampler:
                 log.warning("dataset %r: skipped %d of %d sequences with too few visible frames", name, dropped, len(seqs))
             self.sequences.append(kept)
             self.visible.append(vis)
+            self.frame_numbers.append(nums)
             self.is_image.append(image)
             self.dropped.append(dropped)
 
@@ -173,12 +180,14 @@ class PairSampler:
         if self.is_image[d]:
             frame = int(vis[rng.integers(len(vis))])
             return Pair(d, seq, frame, frame)
-        ref = int(vis[rng.integers(len(vis))])
+        nums = self.frame_numbers[d][k]
+        r = int(rng.integers(len(vis)))
+        ref_no = int(nums[r])
         gap = self.config.max_gap
-        lo = int(np.searchsorted(vis, ref - gap, side="left"))
-        hi = int(np.searchsorted(vis, ref + gap, side="left"))  # ATOM: range(ref - gap, ref + gap)
+        lo = int(np.searchsorted(nums, ref_no - gap, side="left"))
+        hi = int(np.searchsorted(nums, ref_no + gap, side="left"))  # ATOM: range(ref - gap, ref + gap)
         test = int(vis[lo + rng.integers(hi - lo)])
-        return Pair(d, seq, ref, test)
+        return Pair(d, seq, int(vis[r]), test)
 
     def describe(self) -> list[dict]:
         """Per-dataset counts for logs and checkpoint cards."""
