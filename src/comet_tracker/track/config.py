@@ -158,6 +158,19 @@ class TrackerConfig:
             in-loop scores (spec Q10; False = Algorithm 2 / ATOM).
         maximal_aspect_ratio: refined boxes with ``w/h`` outside ``(1/r, r)`` are dropped.
 
+    Scale-drift safeguards (beyond the paper and ATOM; the defaults are their behaviour: the refined
+    box's size replaces the target size on every frame)
+        size_update_rate: weight ``a`` of the refined size in the new size, interpolated per axis in
+            log space: ``wh_new = wh_old**(1-a) * wh_refined**a`` (1: ATOM, replace; smaller damps the
+            size's frame-to-frame noise, which a weak head turns into a random walk that drifts).
+        size_update_iou_weighting: multiply ``a`` by the head's predicted IoU of the refined box,
+            mapped to [0, 1] (a confident head updates the size, an unsure one barely).
+        min_size_update_iou: keep the previous size when the predicted IoU of the refined box is
+            below this (0: never; the position is updated either way).
+        max_scale_change: bound on the per-frame change of the scale ``sqrt(w*h)``, a factor ``>= 1``
+            (the new scale stays within ``[1/r, r]`` times the old; 0: no bound).
+        max_aspect_change: the same bound on the aspect ratio ``w/h`` (0: no bound).
+
     Asynchronous filter update (beyond the paper and ATOM; ``0`` is their behaviour)
         filter_update_delay: frames by which a filter CG result is applied late. ATOM (``0``) scores
             frame ``t+1`` with the filter trained at the end of frame ``t``, so frame ``t+1`` waits for
@@ -279,6 +292,12 @@ class TrackerConfig:
     topk_weighting: Literal["mean", "iou"] = "mean"
     rescore_after_last_step: bool = False
     maximal_aspect_ratio: float = 6.0
+    # -- scale-drift safeguards (beyond the paper)
+    size_update_rate: float = 1.0
+    size_update_iou_weighting: bool = False
+    min_size_update_iou: float = 0.0
+    max_scale_change: float = 0.0
+    max_aspect_change: float = 0.0
     # -- occlusion handling (beyond the paper)
     lost_motion_model: Literal["none", "constant_velocity"] = "none"
     velocity_momentum: float = 0.2
@@ -346,6 +365,14 @@ class TrackerConfig:
         if not (0.0 < self.velocity_momentum <= 1.0):
             raise ConfigError(f"velocity_momentum: expected a value in (0, 1], got {self.velocity_momentum!r}")
         _count("max_extrapolation_frames", self.max_extrapolation_frames)
+        if not (0.0 < self.size_update_rate <= 1.0):
+            raise ConfigError(f"size_update_rate: expected a value in (0, 1], got {self.size_update_rate!r}")
+        if not (0.0 <= self.min_size_update_iou < 1.0):
+            raise ConfigError(f"min_size_update_iou: expected a value in [0, 1), got {self.min_size_update_iou!r}")
+        for name in ("max_scale_change", "max_aspect_change"):
+            v = float(getattr(self, name))
+            if not (v == 0.0 or (math.isfinite(v) and v >= 1.0)):
+                raise ConfigError(f"{name}: expected 0 (no bound) or a factor >= 1, got {getattr(self, name)!r}")
         if self.small_op_threads is not None:
             _count("small_op_threads", self.small_op_threads, minimum=1)
         if self.backbone_threads is not None:

@@ -236,6 +236,47 @@ def _tree_mean0(x: Any) -> Any:
     raise ValueError(f"modulation: expected a tensor or a tuple of tensors, got {type(x).__name__}")
 
 
+def predicted_iou(score: float) -> float:
+    """The head's refinement score in IoU units, clamped to [0, 1].
+
+    The heads are trained on ``2 * IoU - 1`` targets (spec: IoU-Net's [-1, 1] range), so a score
+    ``s`` means an IoU of ``(s + 1) / 2``; NaN (no box survived) maps to 0.
+    """
+    if not math.isfinite(score):
+        return 0.0
+    return min(1.0, max(0.0, 0.5 * (float(score) + 1.0)))
+
+
+def safeguarded_size(old: np.ndarray, refined: np.ndarray, score: float, cfg: TrackerConfig) -> np.ndarray:
+    """The new target size ``(w, h)`` from the refined box's size under the scale-drift safeguards.
+
+    With the defaults it is ``refined`` itself (ATOM / Algorithm 2). Otherwise, in this order: keep
+    ``old`` when the predicted IoU is below ``min_size_update_iou``; interpolate in log space with
+    weight ``size_update_rate`` (times the predicted IoU with ``size_update_iou_weighting``); bound
+    the change of scale ``sqrt(w*h)`` by ``max_scale_change`` and of aspect ``w/h`` by
+    ``max_aspect_change``. Every step works on logs, so the result is positive and finite whenever
+    ``old`` is.
+    """
+    refined = np.asarray(refined, dtype=np.float64)
+    old = np.asarray(old, dtype=np.float64)
+    q = predicted_iou(score)
+    if cfg.min_size_update_iou > 0.0 and q < cfg.min_size_update_iou:
+        return old.copy()
+    a = float(cfg.size_update_rate) * (q if cfg.size_update_iou_weighting else 1.0)
+    if a >= 1.0 and cfg.max_scale_change == 0.0 and cfg.max_aspect_change == 0.0:
+        return refined.copy()
+    lo, lr = np.log(old), np.log(refined)
+    d = a * (lr - lo)  # per-axis log change
+    ds, da = 0.5 * (d[0] + d[1]), d[0] - d[1]  # log scale change, log aspect change
+    if cfg.max_scale_change > 0.0:
+        m = math.log(cfg.max_scale_change)
+        ds = min(m, max(-m, ds))
+    if cfg.max_aspect_change > 0.0:
+        m = math.log(cfg.max_aspect_change)
+        da = min(m, max(-m, da))
+    return np.exp(lo + np.array([ds + 0.5 * da, ds - 0.5 * da]))
+
+
 def _clamp_to_image(box: np.ndarray, width: int, height: int) -> np.ndarray:
     """Intersect an xywh box with the image, keeping at least a 1 x 1 pixel box inside it."""
     x, y, w, h = (float(v) for v in box)
@@ -758,7 +799,7 @@ class Tracker:
             return result
         self.pos = self._clamp_position(box[:2] + box[2:] / 2.0)
         if update_scale:
-            self.target_sz = np.maximum(box[2:], 1e-3)
+            self.target_sz = safeguarded_size(self.target_sz, np.maximum(box[2:], 1e-3), result.score, cfg)
             self._set_scale(math.sqrt(float(np.prod(self.target_sz)) / float(np.prod(self.base_target_sz))))
         return result
 
