@@ -11,7 +11,7 @@ proposals) per second:
 3. ``train``: complete training steps through ``comet_tracker.train.trainer.train`` (workers,
    backbone, head forward/backward, Adam), measured from the run's own CSV log after a warm-up.
 
-``--data`` is a ``folder``-format dataset (default: ``../shared/data/train`` when present, else
+``--data`` is a ``folder``-format dataset (default: ``../shared/data/train_crops`` when present, else
 generated synthetic sequences). The hardware, thread counts and library versions are printed with
 the numbers, because throughput means nothing without them.
 """
@@ -57,7 +57,7 @@ def _dataset_entry(args: argparse.Namespace) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    default_data = REPO.parent / "shared" / "data" / "train"
+    default_data = REPO.parent / "shared" / "data" / "train_crops"
     ap.add_argument("--data", type=Path, default=default_data if default_data.is_dir() else None)
     ap.add_argument("--backbone", default="efficientnet_lite0")
     ap.add_argument("--variant", default="comet")

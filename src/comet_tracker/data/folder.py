@@ -20,8 +20,30 @@ pixels, and ``Sequence.extra["frame_numbers"]`` holds each image's frame number 
 so that the pair sampler measures frame gaps in source frames (image ``i`` and ``i + 1`` may be many
 source frames apart); ``extra["crops"]`` keeps the ``(N, 5)`` rows ``x0, y0, scale, frame_w, frame_h``
 that map a crop box back to the frame (:func:`crop_box_to_frame`). Its row count must equal the
-ground truth's, or the sequence is refused with an error naming the file. Such sequences are for
-pair sampling only: the window follows the target, so tracking metrics on them mean nothing. A ground truth of a single row on a longer sequence is a first-frame-only annotation (a
+ground truth's and the number of images, or the sequence is refused with an error naming the file.
+
+Frame canvases (option ``canvas``, default ``False``; ``load_dataset("folder", root, canvas=True)``
+or ``options = { canvas = true }`` in a config's dataset entry). As read, a crop sequence is for pair
+sampling only: the crop window follows the target, so the target sits at (or near) the centre of
+every image at a nearly constant size, and tracking metrics on the raw crops are meaningless (a
+tracker that outputs the centre box scores well). With ``canvas=True`` each crop sequence becomes a
+full-frame sequence instead: frame ``i`` is a ``frame_width x frame_height`` canvas (from
+``crops.txt``) filled with the crop's mean colour (per channel, rounded), with the crop resized by
+``1 / scale`` (``cv2.INTER_LINEAR``; a scale-1 crop is pasted pixel-exact) and pasted with its
+top-left corner at ``(x0, y0)``; the ground truth is mapped to frame pixels with
+:func:`crop_box_to_frame` (absent NaN rows stay NaN). The mean colour, rather than a fixed grey,
+keeps the edge of the window (which moves with the target) faint, so it is less of a cue for a
+tracker whose search region reaches it. On canvases the target moves through frame coordinates with
+the real camera and object motion and changes size as in the video, so position and especially size
+estimation can be measured by tracking whole videos held out of training. Caveat: pixels farther
+than about 6 target sizes from the target are flat colour, with no distant distractors or clutter,
+so re-detection after a loss is easier than on full frames, and the figures are not comparable with
+full-frame benchmarks (``../real``, ``../real_b``) on position. Canvas sequences have no frame paths
+(``frames`` is empty; ``Sequence.frame(i)`` renders the canvas through a picklable ``loader``, so they
+travel to spawned evaluation workers); the crop files are in ``extra["crop_frames"]`` and
+``extra["canvas"]`` is ``True``. ``canvas=True`` on a sequence without ``crops.txt`` is an error.
+
+A ground truth of a single row on a longer sequence is a first-frame-only annotation (a
 user's own clip with just an init box) and is padded with absent rows; any other count mismatch is
 truncated to the shorter with a ``DatasetWarning``, as OTB does.
 """
@@ -30,6 +52,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Iterable, Optional, Sequence as Seq
 
+import cv2
 import numpy as np
 
 from .annotations import (
@@ -43,7 +66,7 @@ from .annotations import (
     require_dir,
     select_sequences,
 )
-from .sequence import Sequence
+from .sequence import Sequence, read_image
 
 __all__ = [
     "load",
@@ -51,6 +74,7 @@ __all__ = [
     "is_sequence_folder",
     "read_crops_file",
     "crop_box_to_frame",
+    "CanvasLoader",
     "GT_NAMES",
     "ATTRIBUTE_FILES",
     "CROPS_FILE",
@@ -102,6 +126,47 @@ def crop_box_to_frame(boxes: np.ndarray, crops: np.ndarray) -> np.ndarray:
     return np.concatenate([c[:, 0:2] + b[:, 0:2] / s, b[:, 2:4] / s], axis=1)
 
 
+class CanvasLoader:
+    """``loader(i)`` of a canvas sequence: crop ``i`` pasted into its frame (see the module docstring).
+
+    A plain class (not a closure) so that canvas sequences pickle into spawned worker processes.
+    """
+
+    def __init__(self, crop_frames: Seq[Path], crops: np.ndarray) -> None:
+        self.crop_frames = [Path(f) for f in crop_frames]
+        self.crops = np.asarray(crops, dtype=np.float64)
+        if self.crops.shape != (len(self.crop_frames), 5):
+            raise ValueError(f"CanvasLoader: {len(self.crop_frames)} crop images but crops of shape {self.crops.shape}")
+
+    def __call__(self, index: int) -> np.ndarray:
+        crop = read_image(self.crop_frames[index])
+        x0, y0, scale, fw, fh = (float(v) for v in self.crops[index])
+        width, height = int(round(fw)), int(round(fh))
+        fill = np.round(crop.reshape(-1, 3).mean(axis=0)).astype(np.uint8)
+        canvas = np.empty((height, width, 3), np.uint8)
+        canvas[:] = fill
+        if scale != 1.0:
+            ch, cw = crop.shape[:2]
+            size = (max(1, int(round(cw / scale))), max(1, int(round(ch / scale))))
+            crop = cv2.resize(crop, size, interpolation=cv2.INTER_LINEAR)
+        # x0, y0 are whole pixels in crops.txt; clip the paste to the canvas all the same.
+        left, top = int(round(x0)), int(round(y0))
+        ch, cw = crop.shape[:2]
+        sx, sy = max(0, -left), max(0, -top)
+        ex, ey = min(cw, width - left), min(ch, height - top)
+        if ex > sx and ey > sy:
+            canvas[top + sy : top + ey, left + sx : left + ex] = crop[sy:ey, sx:ex]
+        return canvas
+
+
+def _as_flag(value: Any, option: str) -> bool:
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, str) and value.strip().lower() in ("true", "1", "yes", "false", "0", "no"):
+        return value.strip().lower() in ("true", "1", "yes")
+    raise ValueError(f"folder: option {option!r} expects true or false, got {value!r}")
+
+
 def _find_gt(seq_dir: Path, gt_names: Seq[str]) -> Optional[Path]:
     for g in gt_names:
         p = seq_dir / g
@@ -124,11 +189,14 @@ def read_sequence_folder(
     gt_names: Seq[str] = GT_NAMES,
     img_dir: str = "img",
     attribute_files: Seq[str] = ATTRIBUTE_FILES,
+    canvas: bool = False,
 ) -> Sequence:
     """Read one OTB-style sequence folder (``img/`` + ground truth) into a :class:`Sequence`.
 
-    Raises ``FileNotFoundError`` naming the expected ``img/`` folder or ground-truth file, and
-    ``ValueError`` for malformed annotations (file and line named).
+    ``canvas=True`` turns a crop sequence (``crops.txt``) into frame canvases with frame-pixel ground
+    truth (module docstring). Raises ``FileNotFoundError`` naming the expected ``img/`` folder or
+    ground-truth file, and ``ValueError`` for malformed annotations (file and line named) or for
+    ``canvas=True`` on a sequence without ``crops.txt``.
     """
     seq_dir = require_dir(path, f"{dataset} sequence")
     seq_name = name or seq_dir.name
@@ -151,10 +219,22 @@ def read_sequence_folder(
         extra["frame_numbers"] = numbers
         extra["crops"] = crops
         extra["crops_file"] = crops_path
+    elif canvas:
+        raise ValueError(
+            f"{dataset} option canvas=True: sequence {seq_name!r} has no {crops_path} "
+            "(frame canvases are built from a crop sequence's crops.txt)"
+        )
     if boxes.shape[0] == 1 and len(frames) > 1:
         boxes = pad_boxes(boxes, len(frames))
     frames, boxes, _ = align_frames_and_boxes(seq_name, frames, boxes, gt_path=gt)
     attributes = read_optional_attributes(seq_dir, attribute_files)
+    if canvas:
+        crops = extra["crops"]
+        extra["canvas"] = True
+        extra["crop_frames"] = list(frames)
+        return Sequence(name=seq_name, frames=[], boxes=crop_box_to_frame(boxes, crops), dataset=dataset,
+                        attributes=attributes, extra=extra, loader=CanvasLoader(frames, crops),
+                        num_frames=len(frames))
     return Sequence(name=seq_name, frames=frames, boxes=boxes, dataset=dataset, attributes=attributes,
                     extra=extra)
 
@@ -169,14 +249,17 @@ def load(
 
     ``split``, when given, names a sub-folder of ``root`` to read instead (``load(data, "train")``).
     Sub-folders with neither ``img/`` nor a ground-truth file are not sequences and are skipped;
-    one with only one of the two is an error naming the missing part.
+    one with only one of the two is an error naming the missing part. Option ``canvas`` (default
+    ``False``): read crop sequences as frame canvases (module docstring); every selected sequence must
+    then have a ``crops.txt``.
     """
-    reject_unknown_options(options, "folder")
+    canvas = _as_flag(options.pop("canvas", False), "canvas")
+    reject_unknown_options(options, "folder", accepted=("canvas",))
     base = require_dir(root, "folder dataset root")
     if split is not None:
         base = require_dir(base / split, f"folder dataset split {split!r}")
     if is_sequence_folder(base):
-        return [read_sequence_folder(base)]
+        return [read_sequence_folder(base, canvas=canvas)]
     candidates = list_sequence_folders(
         base,
         lambda d: not d.name.startswith(".") and ((d / "img").is_dir() or _find_gt(d, GT_NAMES) is not None),
@@ -184,4 +267,4 @@ def load(
         gt_name="groundtruth.txt",
     )
     names = select_sequences([d.name for d in candidates], sequences, dataset="folder", root=base)
-    return [read_sequence_folder(base / n) for n in names]
+    return [read_sequence_folder(base / n, canvas=canvas) for n in names]
