@@ -11,11 +11,13 @@ import pytest
 
 from comet_tracker.cli import main
 from comet_tracker.data.sequence import Sequence
-from comet_tracker.eval.metrics import sequence_curves
+from comet_tracker.eval.metrics import SIZE_ERROR_KEYS, sequence_curves
 from comet_tracker.eval.report import attribute_names, build_report, score_tracker
 from comet_tracker.eval.results import ResultFileWarning
 
 RATE_KEYS = ("precision", "norm_precision", "success_rate", "auc")
+SIZE_COUNT_KEYS = ("size_frames", "size_invalid_frames", "size_missing_frames")
+LOG2 = float(np.log(2.0))
 
 
 def _gt(n: int, size: float, x0: float = 50.0) -> np.ndarray:
@@ -87,6 +89,13 @@ def test_report_files_tables_and_metrics_schema(tmp_path):
         assert len(m["curves"]["success"]) == 21 and len(m["curves"]["precision"]) == 51
     perfect = json.loads((out / "perfect" / "metrics.json").read_text())["overall"]
     assert perfect["precision"] == 1.0 and perfect["success_rate"] == 1.0
+    # box sizes: exact boxes (and 'shifted' only moves them) have no size error on any frame
+    for t in ("perfect", "shifted"):
+        m = json.loads((out / t / "metrics.json").read_text())
+        for block in [m["overall"], *m["sequences"].values()]:
+            assert all(block[k] == pytest.approx(0.0, abs=1e-6) for k in SIZE_ERROR_KEYS)
+        assert m["overall"]["size_sequences"] == 3 and m["overall"]["size_skipped_sequences"] == 0
+        assert m["overall"]["size_frames"] == (10 + 20 + 2 * 8 if t == "shifted" else 38)
     assert perfect["auc"] == pytest.approx(20 / 21)  # IoU 1 passes every threshold but 1.0
     assert perfect["fps"] is None
 
@@ -173,6 +182,8 @@ def test_cli_report_on_folder_dataset(tmp_path, capsys):
     assert rc == 0
     printed = capsys.readouterr().out
     assert "shifted" in printed and "P@20" in printed
+    assert "Box size" in printed and "Area err. median" in printed and "Area bias" in printed
+    assert printed.count("0.000 (x1.00)") >= 2  # both trackers' boxes have exactly the GT size
     rows = list(csv.DictReader(io.StringIO((res / "overall.csv").read_text())))
     assert [r["tracker"] for r in rows] == ["shifted", "perfect"]
     assert (res / "shifted" / "metrics.json").is_file()
@@ -191,3 +202,93 @@ def test_cli_report_bad_roots(tmp_path, capsys):
     assert main(["report", "--results", str(res), "--dataset", "folder", "--root", str(empty)]) == 1
     err = capsys.readouterr().err
     assert "img" in err and "junk" in err  # says which folder was expected where
+
+
+def _size_results(tmp_path):
+    """Tracker 'sizes': s1 at half the GT area, s2 at the GT area but 4x the w/h, s3 only zero widths."""
+    seqs = {s.name: s for s in _sequences()}
+    d = tmp_path / "results" / "sizes"
+    s1 = seqs["s1"].boxes.copy()
+    s1[1:, 2:] /= np.sqrt(2.0)  # area / 2, same w/h
+    s2 = seqs["s2"].boxes.copy()  # 20 x 20 -> 40 x 10: same area, w/h 4 instead of 1
+    s2[1:, 2] = 40.0
+    s2[1:, 3] = 10.0
+    s3 = seqs["s3"].boxes.copy()
+    s3[1:, 2] = 0.0
+    _write(d / "s1.txt", s1)
+    _write(d / "s2.txt", s2)
+    _write(d / "s3.txt", s3)
+    return tmp_path / "results"
+
+
+def test_box_size_errors_in_metrics_json_and_tables(tmp_path):
+    res = _size_results(tmp_path)
+    out = tmp_path / "out"
+    # GOT-10k convention: the init frame is not scored, so s3 has no usable frame at all
+    rep = build_report(res, _sequences(), dataset="got10k", output=out)
+    text = (out / "sizes" / "metrics.json").read_text()
+    assert "NaN" not in text  # strict JSON: a sequence without usable frames is null
+    m = json.loads(text)
+    s1, s2, s3 = (m["sequences"][n] for n in ("s1", "s2", "s3"))
+    # written with %g: 10/sqrt(2) -> 7.07107, so the ratios are exact to ~1e-6
+    assert s1["size_log_area_median"] == pytest.approx(LOG2, abs=1e-5)
+    assert s1["size_log_area_p90"] == pytest.approx(LOG2, abs=1e-5)
+    assert s1["size_log_area_bias"] == pytest.approx(-LOG2, abs=1e-5)  # too small
+    assert s1["aspect_error_median"] == pytest.approx(0.0, abs=1e-6)
+    assert s2["size_log_area_median"] == 0.0 and s2["size_log_area_bias"] == 0.0
+    assert s2["aspect_error_median"] == pytest.approx(np.log(4.0))
+    assert [s1["size_frames"], s2["size_frames"], s3["size_frames"]] == [9, 19, 0]
+    assert all(s3[k] is None for k in SIZE_ERROR_KEYS)
+    assert s3["size_invalid_frames"] == 7 and s3["size_missing_frames"] == 0
+    o = m["overall"]
+    # mean over the two sequences with usable frames; s3 skipped and counted
+    assert o["size_log_area_median"] == pytest.approx(LOG2 / 2, abs=1e-5)
+    assert o["size_log_area_p90"] == pytest.approx(LOG2 / 2, abs=1e-5)
+    assert o["size_log_area_bias"] == pytest.approx(-LOG2 / 2, abs=1e-5)
+    assert o["aspect_error_median"] == pytest.approx(np.log(4.0) / 2, abs=1e-6)
+    assert (o["size_sequences"], o["size_skipped_sequences"]) == (2, 1)
+    assert (o["size_frames"], o["size_invalid_frames"], o["size_missing_frames"]) == (28, 7, 0)
+    assert "size" in m["conventions"]
+    # the old keys are all still there
+    assert set(RATE_KEYS) | {"fps", "frames", "scored_frames"} <= set(o)
+
+    overall = next(csv.DictReader(io.StringIO((out / "overall.csv").read_text())))
+    assert list(overall)[:7] == ["tracker", "precision", "norm_precision", "success_rate", "auc", "fps", "frames"]
+    assert float(overall["size_log_area_bias"]) == pytest.approx(-LOG2 / 2, abs=1e-5)
+    assert overall["size_skipped_sequences"] == "1" and overall["size_invalid_frames"] == "7"
+    seq_rows = {r["sequence"]: r for r in csv.DictReader(io.StringIO((out / "sequences.csv").read_text()))}
+    assert float(seq_rows["s1"]["size_log_area_median"]) == pytest.approx(LOG2, abs=1e-5)
+    assert float(seq_rows["s2"]["aspect_error_median"]) == pytest.approx(np.log(4.0))
+    assert seq_rows["s3"]["size_log_area_median"] == "" and seq_rows["s3"]["size_invalid_frames"] == "7"
+
+    md = rep["tables"]["report.md"]
+    assert md == (out / "report.md").read_text()
+    size_md = md.split("## Box size\n", 1)[1].split("\n## ", 1)[0]
+    assert "negative: boxes too small" in size_md
+    row = next(r for r in size_md.splitlines() if r.startswith("| sizes |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells == ["sizes", "0.347 (x1.41)", "0.347 (x1.41)", "-0.347 (x0.71)", "0.693 (x2.00)", "28", "7", "0",
+                     "2 (1 skipped: no usable frame)"]
+    per_seq = md.split("## Box size per sequence\n", 1)[1]
+    assert "| s1 | sizes | 0.693 (x2.00) | 0.693 (x2.00) | -0.693 (x0.50) | 0.000 (x1.00) | 9 | 0 | 0 |" in per_seq
+    assert "| s2 | sizes | 0.000 (x1.00) | 0.000 (x1.00) | 0.000 (x1.00) | 1.386 (x4.00) | 19 | 0 | 0 |" in per_seq
+    assert "| s3 | sizes | - | - | - | - | 0 | 7 | 0 |" in per_seq
+
+
+def test_box_size_errors_average_runs_and_skip_runs_without_frames(tmp_path):
+    seqs = _sequences()[:1]
+    d = tmp_path / "r" / "t"
+    dead = seqs[0].boxes.copy()
+    dead[1:, 3] = -1.0  # negative heights only
+    big = seqs[0].boxes.copy()
+    big[1:, 2] *= 2  # twice the area, twice the w/h
+    _write(d / "s1" / "s1_001.txt", dead)
+    _write(d / "s1" / "s1_002.txt", big)
+    score = score_tracker(d, seqs, dataset="got10k")
+    z = score.sequences["s1"].size
+    assert z.items == 1 and z.skipped == 1  # the run without usable frames is left out of the mean
+    assert z.log_area_median == pytest.approx(LOG2) and z.log_area_bias == pytest.approx(LOG2)
+    assert z.aspect_median == pytest.approx(LOG2)
+    assert (z.frames, z.invalid_frames) == (9, 9)
+    assert score.size is not None and score.size.log_area_bias == pytest.approx(LOG2)
+    assert (score.size.items, score.size.skipped) == (1, 0)

@@ -16,10 +16,11 @@ import pytest
 
 from comet_tracker.cli import main
 from comet_tracker.data import load_dataset
+from comet_tracker.eval.metrics import SIZE_ERROR_KEYS, SizeErrors, frame_errors, mean_size_errors, size_errors
 from comet_tracker.eval.peers import create_peer
 from comet_tracker.eval.report import score_tracker
 from comet_tracker.eval.results import TrackOutput, read_boxes
-from comet_tracker.eval.runner import evaluate, resolve_tracker
+from comet_tracker.eval.runner import evaluate, resolve_tracker, size_summary_line
 
 FRAMES = 8
 RATE_KEYS = ("precision", "norm_precision", "success_rate", "auc")
@@ -29,10 +30,12 @@ RATE_KEYS = ("precision", "norm_precision", "success_rate", "auc")
 # test helpers
 # --------------------------------------------------------------------------------------------------
 class StillTracker:
-    """Test helper: reports the init box on every frame, plus Gaussian noise when ``noise > 0``."""
+    """Test helper: reports the init box on every frame, plus Gaussian noise when ``noise > 0``, with its
+    width and height multiplied by ``scale`` (a tracker whose box is too small or too large)."""
 
-    def __init__(self, noise: float = 0.0, crash_x: float | None = None, die_x: float | None = None):
-        self.noise, self.crash_x, self.die_x = noise, crash_x, die_x
+    def __init__(self, noise: float = 0.0, crash_x: float | None = None, die_x: float | None = None,
+                 scale: float = 1.0):
+        self.noise, self.crash_x, self.die_x, self.scale = noise, crash_x, die_x, scale
 
     def initialize(self, image, box):
         self.box = np.asarray(box, dtype=float)
@@ -43,7 +46,7 @@ class StillTracker:
         if self.crash_x is not None and self.box[0] == self.crash_x:
             raise RuntimeError("test tracker crash")
         b = self.box + (np.random.normal(0, self.noise, 4) if self.noise else 0.0)
-        b[2:] = np.maximum(b[2:], 1.0)
+        b[2:] = np.maximum(b[2:], 1.0) * self.scale
         return TrackOutput(b, 1.0, "tracked")
 
 
@@ -108,6 +111,19 @@ def test_cli_eval_csrt_writes_results_metrics_and_resumes(folder_data, tmp_path,
     assert (d / "success.png").is_file() and (d / "precision.png").is_file()
     first = capsys.readouterr().out
     assert first.count("frames,") == 3 and "P@20" in first
+    # box-size errors: in metrics.json (per sequence and overall) and in the printed summary
+    for block in [m["overall"], *m["sequences"].values()]:
+        assert all(block[k] is not None and np.isfinite(block[k]) for k in SIZE_ERROR_KEYS)
+        assert block["size_log_area_p90"] >= block["size_log_area_median"] >= 0.0
+    direct = [size_errors(frame_errors(read_boxes(d / f"{n}.txt"),
+                                       read_boxes(folder_data / n / "groundtruth.txt"))) for n in "abc"]
+    for n, e in zip("abc", direct):
+        assert m["sequences"][n]["size_log_area_median"] == pytest.approx(e.log_area_median)
+        assert m["sequences"][n]["size_frames"] == FRAMES
+    assert m["overall"]["size_log_area_bias"] == pytest.approx(mean_size_errors(direct).log_area_bias)
+    assert m["overall"]["size_sequences"] == 3 and m["overall"]["size_skipped_sequences"] == 0
+    size_line = next(line for line in first.splitlines() if line.startswith("csrt box size:"))
+    assert "|log area ratio| median" in size_line and "bias" in size_line and "(3 sequences)" in size_line
 
     # Re-run: every sequence is skipped and nothing is rewritten.
     stamp = {p.name: p.stat().st_mtime_ns for p in d.glob("*.txt")}
@@ -257,3 +273,35 @@ def test_cli_eval_set_overrides_reach_the_tracker_and_are_recorded(folder_data, 
     assert "lost_motion" in capsys.readouterr().err
     assert _eval(folder_data, tmp_path / "o3", "--set", "seed=1") == 1
     assert "COMET-family" in capsys.readouterr().err
+
+
+def test_shrinking_tracker_shows_in_the_size_errors(folder_data, tmp_path):
+    seqs = load_dataset("folder", folder_data)
+    factory = functools.partial(StillTracker, scale=0.5)  # w and h halved: a quarter of the area
+    run = evaluate(seqs, factory, tmp_path / "out", tracker_name="shrink", progress=None)
+    assert all(o.ok for o in run.outcomes)
+    score = score_tracker(tmp_path / "out" / "shrink", seqs)
+    log4 = float(np.log(4.0))
+    for q in score.sequences.values():
+        # frame 0 is the init box (error 0), frames 1..7 have a quarter of the GT area: median = log 4
+        assert q.size.frames == FRAMES
+        assert q.size.log_area_median == pytest.approx(log4)
+        assert q.size.log_area_bias == pytest.approx(-log4)
+        assert q.size.aspect_median == pytest.approx(0.0)
+    assert score.size.log_area_bias == pytest.approx(-log4)
+    line = size_summary_line("shrink", score.size)
+    assert "median 1.386 (x4.00)" in line and "bias -1.386 (area x0.25, too small)" in line
+    assert "(3 sequences)" in line
+
+
+def test_size_summary_line_counts_skipped_sequences_and_never_prints_nan():
+    log2 = float(np.log(2.0))
+    z = SizeErrors(log2, 2 * log2, log2, 0.0, frames=30, invalid_frames=4, items=2, skipped=1)
+    line = size_summary_line("t", z)
+    assert line.startswith("t box size: |log area ratio| median 0.693 (x2.00) p90 1.386 (x4.00)")
+    assert "bias +0.693 (area x2.00, too large)" in line and "|log aspect ratio| median 0.000 (x1.00)" in line
+    assert "2 sequences, 1 skipped: no usable frame; 4 frames with w or h <= 0 left out" in line
+    nothing = SizeErrors(*[float("nan")] * 4, frames=0, invalid_frames=7, items=0, skipped=3)
+    line = size_summary_line("t", nothing)
+    assert "no frame with a usable predicted and true box" in line and "3 skipped" in line
+    assert "nan" not in line.lower()

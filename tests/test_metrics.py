@@ -7,14 +7,19 @@ import pytest
 from comet_tracker.eval.metrics import (
     NORM_PRECISION_THRESHOLDS,
     PRECISION_THRESHOLDS,
+    SIZE_ERROR_KEYS,
     SUCCESS_THRESHOLDS,
+    FrameErrors,
     curves_from_errors,
     dataset_family,
     frame_errors,
     frames_per_second,
     mean_curves,
+    mean_size_errors,
     pooled_curves,
     sequence_curves,
+    size_errors,
+    size_log_ratios,
     target_size,
 )
 
@@ -271,3 +276,131 @@ def test_identical_float_boxes_never_pass_iou_threshold_one():
     err = frame_errors(gt.copy(), gt)
     assert err.iou.max() <= 1.0
     assert curves_from_errors(err).success[-1] == 0.0
+
+
+# --------------------------------------------------------------------------------------------------
+# box-size errors
+# --------------------------------------------------------------------------------------------------
+LOG2 = float(np.log(2.0))
+
+
+def _scaled(gt: np.ndarray, log_area: np.ndarray, log_aspect: np.ndarray) -> np.ndarray:
+    """Predictions centred on ``gt`` whose area and w/h are off by exactly ``exp(log_area)``, ``exp(log_aspect)``."""
+    w = gt[:, 2] * np.exp((log_area + log_aspect) / 2)
+    h = gt[:, 3] * np.exp((log_area - log_aspect) / 2)
+    cx, cy = gt[:, 0] + gt[:, 2] / 2, gt[:, 1] + gt[:, 3] / 2
+    return np.stack([cx - w / 2, cy - h / 2, w, h], axis=1)
+
+
+def test_half_area_on_every_frame_gives_log2_and_negative_bias():
+    gt = np.tile([10.0, 10.0, 20.0, 10.0], (6, 1))
+    pred = _scaled(gt, np.full(6, -LOG2), np.zeros(6))  # area / 2, same w/h: boxes too small
+    e = size_errors(frame_errors(pred, gt, include_first=False))  # frames 1..5, all half the area
+    assert e.frames == 5 and e.invalid_frames == 0 and e.missing_frames == 0
+    assert e.log_area_median == pytest.approx(LOG2)
+    assert e.log_area_p90 == pytest.approx(LOG2)
+    assert e.log_area_bias == pytest.approx(-LOG2)  # negative: shrinking
+    assert e.aspect_median == pytest.approx(0.0, abs=1e-12)
+    assert list(e.scores()) == list(SIZE_ERROR_KEYS)
+    # twice the area: same magnitude, positive bias
+    grow = size_errors(frame_errors(_scaled(gt, np.full(6, LOG2), np.zeros(6)), gt, include_first=False))
+    assert grow.log_area_median == pytest.approx(LOG2) and grow.log_area_bias == pytest.approx(LOG2)
+    # the init frame (prediction = GT, error 0) counts where the curves count it
+    a, r, _, _ = size_log_ratios(frame_errors(pred, gt))
+    assert a[0] == 0.0 and r[0] == 0.0 and a[1] == pytest.approx(-LOG2)
+
+
+def test_aspect_error_of_two_on_some_frames():
+    gt = np.tile([0.0, 0.0, 20.0, 10.0], (6, 1))
+    # frames 1..5: three with w/h doubled (same area), one with w/h halved, one exact
+    log_aspect = np.array([0.0, LOG2, LOG2, -LOG2, LOG2, 0.0])
+    pred = _scaled(gt, np.zeros(6), log_aspect)
+    assert pred[1, 2] / pred[1, 3] == pytest.approx(4.0)  # GT w/h is 2: twice as elongated
+    e = size_errors(frame_errors(pred, gt, include_first=False))
+    assert e.frames == 5
+    assert e.aspect_median == pytest.approx(LOG2)  # |r| = log2 on 4 of 5 frames
+    assert np.exp(e.aspect_median) == pytest.approx(2.0)  # exp() is the factor
+    assert e.log_area_median == pytest.approx(0.0, abs=1e-12)
+    assert e.log_area_bias == pytest.approx(0.0, abs=1e-12)
+    # a pure size error is no aspect error, and a box 2x too wide is both (area x2, w/h x2)
+    wide = gt.copy()
+    wide[1:, 2] *= 2
+    e = size_errors(frame_errors(wide, gt, include_first=False))
+    assert e.log_area_median == pytest.approx(LOG2) and e.aspect_median == pytest.approx(LOG2)
+
+
+def test_percentile_median_and_signed_bias_by_hand():
+    gt = np.tile([5.0, 5.0, 8.0, 16.0], (11, 1))
+    a = np.array([0.0, -0.1, 0.2, -0.3, 0.4, -0.5, 0.6, -0.7, 0.8, -0.9, 1.0])  # frames 1..10
+    e = size_errors(frame_errors(_scaled(gt, a, np.zeros(11)), gt, include_first=False))
+    assert e.frames == 10
+    # |a| = 0.1, 0.2, ..., 1.0: median (0.5 + 0.6) / 2; p90 at rank 0.9 * 9 = 8.1 -> 0.9 + 0.1 * 0.1
+    assert e.log_area_median == pytest.approx(0.55)
+    assert e.log_area_p90 == pytest.approx(0.91)
+    # signed: -0.9 -0.7 -0.5 -0.3 -0.1 | 0.2 0.4 0.6 0.8 1.0 -> median (-0.1 + 0.2) / 2
+    assert e.log_area_bias == pytest.approx(0.05)
+
+
+def test_size_errors_exclude_absent_zero_size_and_missing_frames():
+    gt = np.tile([10.0, 10.0, 10.0, 10.0], (7, 1))
+    gt[2] = np.nan  # absent target: never usable, never counted
+    gt[6] = [0, 0, 0, 0]  # folder-format absent row
+    pred = _scaled(gt, np.full(7, -LOG2), np.zeros(7))
+    pred[2] = [10, 10, 5, 5]
+    pred[3] = [10, 10, 0, 10]  # zero width
+    pred[4] = [10, 10, 10, -3]  # negative height
+    pred[5] = np.nan  # no prediction
+    pred[6] = [10, 10, 5, 5]
+    e = size_errors(frame_errors(pred, gt))
+    # usable: frame 0 (init, error 0) and frame 1 (half area)
+    assert (e.frames, e.invalid_frames, e.missing_frames) == (2, 2, 1)
+    assert e.log_area_median == pytest.approx(LOG2 / 2)
+    assert e.log_area_bias == pytest.approx(-LOG2 / 2)
+    assert e.log_area_p90 == pytest.approx(0.9 * LOG2)
+    assert e.usable and e.items == 1 and e.skipped == 0
+    assert e.counts() == {"size_frames": 2, "size_invalid_frames": 2, "size_missing_frames": 1}
+    # pytracking's rule replaces the zero-width box by the previous prediction: it becomes usable
+    pyt = size_errors(frame_errors(pred, gt, absent="pytracking", dataset="otb"))
+    assert pyt.frames == 3 and pyt.invalid_frames == 1
+
+
+def test_no_usable_frame_is_nan_and_null_and_skipped_in_the_mean():
+    gt = np.tile([10.0, 10.0, 10.0, 10.0], (4, 1))
+    dead = gt.copy()
+    dead[1:, 2:] = 0.0  # every scored frame has a zero-size prediction
+    none = size_errors(frame_errors(dead, gt, include_first=False))
+    assert not none.usable and none.frames == 0 and none.invalid_frames == 3
+    assert all(np.isnan(v) for v in none.values())
+    assert none.scores() == {k: None for k in SIZE_ERROR_KEYS}  # JSON null, not NaN
+    assert (none.items, none.skipped) == (0, 1)
+
+    half = size_errors(frame_errors(_scaled(gt, np.full(4, -LOG2), np.zeros(4)), gt, include_first=False))
+    exact = size_errors(frame_errors(gt.copy(), gt, include_first=False))
+    m = mean_size_errors([half, none, exact])
+    assert m.usable and (m.items, m.skipped) == (2, 1)  # the sequence without frames is skipped, and counted
+    assert m.log_area_median == pytest.approx(LOG2 / 2)  # mean over sequences, not pooled frames
+    assert m.log_area_bias == pytest.approx(-LOG2 / 2)
+    assert (m.frames, m.invalid_frames) == (6, 3)
+    all_none = mean_size_errors([none, none])
+    assert not all_none.usable and (all_none.items, all_none.skipped) == (0, 2)
+    assert all(v is None for v in all_none.scores().values())
+    with pytest.raises(ValueError, match="no size figures"):
+        mean_size_errors([])
+
+
+def test_overall_size_is_mean_over_sequences_not_pooled_frames():
+    long_gt = np.tile(GT, (9, 1))
+    short_gt = np.tile(GT, (3, 1))
+    long_e = size_errors(frame_errors(long_gt.copy(), long_gt, include_first=False))  # 8 exact frames
+    short_e = size_errors(frame_errors(_scaled(short_gt, np.full(3, LOG2), np.zeros(3)), short_gt,
+                                       include_first=False))  # 2 frames at twice the area
+    m = mean_size_errors([long_e, short_e])
+    assert m.log_area_median == pytest.approx(LOG2 / 2)  # pooled frames would give a median of 0
+    assert m.frames == 10
+
+
+def test_size_errors_need_predictions():
+    e = frame_errors(np.tile(GT, (2, 1)), np.tile(GT, (2, 1)))
+    bare = FrameErrors(e.iou, e.center_error, e.norm_center_error, e.counted, e.valid, e.gt)
+    with pytest.raises(ValueError, match="no predictions"):
+        size_errors(bare)

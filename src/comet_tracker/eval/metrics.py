@@ -75,11 +75,46 @@ GOT-10k scores from the second frame on (``include_first=False``).
 A prediction row that is not finite means "no prediction" (e.g. padding of a too-short result file):
 on a valid frame it fails every threshold. Zero- or negative-size predictions (outside the pytracking
 rule) get IoU 0 and the centre error of their ``x + w/2`` point, as a zero-size box does in got10k.
+
+Box-size errors
+---------------
+Centre error and IoU do not say *how* a box is wrong; a tracker that shrinks onto part of the target
+(or grows onto the background) keeps a good centre error while its IoU decays. The size figures make
+that visible. On every *usable* frame, i.e. a counted frame (the frames that enter the curves above)
+with a valid ground truth and a finite prediction with ``w > 0`` and ``h > 0``:
+
+* log area ratio ``a = log(pred_w * pred_h / (true_w * true_h))``;
+* log aspect-ratio error ``r = log((pred_w / pred_h) / (true_w / true_h))``.
+
+Per result (one run on one sequence):
+
+* ``size_log_area_median``: median of ``|a|``; ``exp()`` of it is the typical factor by which the box
+  area is off (0.693 = a factor of 2, too large or too small);
+* ``size_log_area_p90``: 90th percentile of ``|a|`` (numpy's default linear interpolation between
+  order statistics), the bad frames;
+* ``size_log_area_bias``: median of the signed ``a``: **negative = boxes too small** (shrinking onto
+  part of the target), positive = too large; ``exp()`` of it is the typical area factor;
+* ``aspect_error_median``: median of ``|r|``; ``exp()`` of it is the factor by which the predicted
+  ``w/h`` is off (0.693: twice or half as elongated as the target).
+
+Frames are excluded, and counted, where the prediction has ``w <= 0`` or ``h <= 0``
+(``size_invalid_frames``) or is not finite (``size_missing_frames``: no prediction); absent-target
+frames are never usable, whatever the ``absent`` rule. Because the curves' frames are used, the init
+frame (prediction = ground truth, ``a = r = 0``) is included exactly where the curves include it, and
+under ``absent="pytracking"`` a zero-size prediction has already been replaced by the previous one. A
+result without any usable frame has NaN figures.
+
+Several runs of one sequence: the per-run figures are averaged over the runs that have usable frames.
+**Overall** figures are the mean of the per-sequence figures (the OTB convention of the curves: every
+sequence weighs the same), over the sequences that have usable frames; the others are skipped and
+counted, so the overall figures are NaN only when no sequence has a usable frame. Frame counts are
+totals over runs and sequences.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from typing import Iterable, Literal, Optional, Sequence
+from typing import Any, Iterable, Literal, Optional, Sequence
 
 import numpy as np
 
@@ -94,8 +129,10 @@ __all__ = [
     "SUCCESS_RATE_INDEX",
     "ABSENT_RULES",
     "SIZE_BINS",
+    "SIZE_ERROR_KEYS",
     "FrameErrors",
     "Curves",
+    "SizeErrors",
     "dataset_family",
     "frame_errors",
     "curves_from_errors",
@@ -104,6 +141,9 @@ __all__ = [
     "pooled_curves",
     "frames_per_second",
     "target_size",
+    "size_log_ratios",
+    "size_errors",
+    "mean_size_errors",
 ]
 
 PRECISION_THRESHOLDS = np.arange(0, 51, dtype=np.float64)  # pixels, 0..50
@@ -122,6 +162,14 @@ SIZE_BINS: tuple[tuple[str, float, float], ...] = (
     ("16-32px", 16.0, 32.0),
     ("32-64px", 32.0, 64.0),
     (">=64px", 64.0, float("inf")),
+)
+
+# The four box-size figures (module docstring, "Box-size errors"), in metrics.json / table order.
+SIZE_ERROR_KEYS: tuple[str, ...] = (
+    "size_log_area_median",
+    "size_log_area_p90",
+    "size_log_area_bias",
+    "aspect_error_median",
 )
 
 _UAV_FAMILY = {"uav", "uav123", "uav20l", "uav123_10fps"}
@@ -144,7 +192,9 @@ class FrameErrors:
     ``iou`` is -1 on frames that must fail every success threshold; ``center_error`` and
     ``norm_center_error`` are ``+inf`` on frames that must fail and -1 on frames that must pass every
     precision threshold. ``counted`` marks the frames in the denominator; ``valid`` the frames with a
-    valid ground truth. ``gt`` is kept for slicing by target size.
+    valid ground truth. ``gt`` is kept for slicing by target size; ``pred`` (the predictions as scored:
+    frame 0 replaced by the ground truth, pytracking's zero-size substitution applied) for the box-size
+    errors. ``pred`` is ``None`` only for objects built by hand without it.
     """
 
     iou: np.ndarray
@@ -153,6 +203,7 @@ class FrameErrors:
     counted: np.ndarray
     valid: np.ndarray
     gt: np.ndarray
+    pred: Optional[np.ndarray] = None
 
     def __len__(self) -> int:
         return int(self.iou.shape[0])
@@ -289,7 +340,9 @@ def frame_errors(
         counted &= valid
     if not include_first:
         counted[0] = False
-    return FrameErrors(iou=iou, center_error=ce, norm_center_error=nce, counted=counted, valid=valid, gt=g)
+    return FrameErrors(
+        iou=iou, center_error=ce, norm_center_error=nce, counted=counted, valid=valid, gt=g, pred=p
+    )
 
 
 def _selected(errors: FrameErrors, mask: Optional[np.ndarray]) -> np.ndarray:
@@ -411,3 +464,132 @@ def target_size(gt: np.ndarray) -> np.ndarray:
         area = g[:, 2] * g[:, 3]
         size = np.sqrt(np.where(np.isfinite(area) & (g[:, 2] > 0) & (g[:, 3] > 0), area, np.nan))
     return size
+
+
+# --------------------------------------------------------------------------------------------------
+# box-size errors (module docstring, "Box-size errors")
+# --------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SizeErrors:
+    """Box-size figures of one result, of one sequence (runs averaged) or of a tracker (sequences averaged).
+
+    ``log_area_median``, ``log_area_p90``, ``log_area_bias`` and ``aspect_median`` are the
+    ``size_log_area_median``, ``size_log_area_p90``, ``size_log_area_bias`` and ``aspect_error_median``
+    of the module docstring (natural logs; ``exp()`` gives the factor); NaN when nothing was usable.
+    ``frames`` counts the usable frames, ``invalid_frames`` the frames left out for a prediction with
+    ``w <= 0`` or ``h <= 0`` and ``missing_frames`` those left out for no (non-finite) prediction, all
+    totals over the averaged items. ``items`` is how many results or sequences entered the figures and
+    ``skipped`` how many were left out for having no usable frame (for one result: 1 and 0, or 0 and 1).
+    """
+
+    log_area_median: float
+    log_area_p90: float
+    log_area_bias: float
+    aspect_median: float
+    frames: int
+    invalid_frames: int = 0
+    missing_frames: int = 0
+    items: int = 1
+    skipped: int = 0
+
+    @property
+    def usable(self) -> bool:
+        """Whether the figures are numbers (at least one usable frame went into them)."""
+        return self.items > 0 and math.isfinite(self.log_area_median)
+
+    def values(self) -> tuple[float, float, float, float]:
+        """The four figures in ``SIZE_ERROR_KEYS`` order (NaN where not usable)."""
+        return (self.log_area_median, self.log_area_p90, self.log_area_bias, self.aspect_median)
+
+    def scores(self) -> dict[str, Optional[float]]:
+        """The four figures under their ``metrics.json`` keys, ``None`` (JSON ``null``) where NaN."""
+        return {k: (float(v) if math.isfinite(v) else None) for k, v in zip(SIZE_ERROR_KEYS, self.values())}
+
+    def counts(self) -> dict[str, int]:
+        """Frame counts under their ``metrics.json`` keys."""
+        return {
+            "size_frames": int(self.frames),
+            "size_invalid_frames": int(self.invalid_frames),
+            "size_missing_frames": int(self.missing_frames),
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        """``scores()`` and ``counts()`` together: the size entries of one ``metrics.json`` block."""
+        return {**self.scores(), **self.counts()}
+
+
+def size_log_ratios(errors: FrameErrors) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per-frame ``(log_area, log_aspect, invalid, missing)`` of a scored result.
+
+    ``log_area`` is ``log(pred area / true area)`` and ``log_aspect`` is
+    ``log((pred_w / pred_h) / (true_w / true_h))`` on the usable frames (counted, valid ground truth,
+    finite prediction with ``w, h > 0``) and NaN elsewhere. ``invalid`` marks the counted valid frames
+    whose prediction is finite with ``w <= 0`` or ``h <= 0``; ``missing`` those without a finite one.
+    """
+    if errors.pred is None:
+        raise ValueError("size_log_ratios: these frame errors carry no predictions (build them with frame_errors)")
+    p = np.asarray(errors.pred, dtype=np.float64)
+    g = np.asarray(errors.gt, dtype=np.float64)
+    considered = errors.counted & errors.valid
+    finite = np.isfinite(p).all(axis=1)
+    positive = finite & (np.nan_to_num(p[:, 2]) > 0) & (np.nan_to_num(p[:, 3]) > 0)
+    usable = considered & positive
+    missing = considered & ~finite
+    invalid = considered & finite & ~positive
+    pw = np.where(usable, p[:, 2], 1.0)
+    ph = np.where(usable, p[:, 3], 1.0)
+    gw = np.where(usable, g[:, 2], 1.0)
+    gh = np.where(usable, g[:, 3], 1.0)
+    # Ratios first, then one log: equal areas (or w/h) give exactly 0, not a rounding residue.
+    log_area = np.where(usable, np.log((pw * ph) / (gw * gh)), np.nan)
+    log_aspect = np.where(usable, np.log((pw * gh) / (ph * gw)), np.nan)
+    return log_area, log_aspect, invalid, missing
+
+
+def size_errors(errors: FrameErrors) -> SizeErrors:
+    """Box-size figures of one result (module docstring, "Box-size errors"); NaN without usable frames."""
+    log_area, log_aspect, invalid, missing = size_log_ratios(errors)
+    a = log_area[np.isfinite(log_area)]
+    r = log_aspect[np.isfinite(log_aspect)]
+    n_inv, n_miss = int(invalid.sum()), int(missing.sum())
+    if a.size == 0:
+        nan = float("nan")
+        return SizeErrors(nan, nan, nan, nan, frames=0, invalid_frames=n_inv, missing_frames=n_miss,
+                          items=0, skipped=1)
+    abs_a = np.abs(a)
+    return SizeErrors(
+        log_area_median=float(np.median(abs_a)),
+        log_area_p90=float(np.percentile(abs_a, 90.0)),
+        log_area_bias=float(np.median(a)),
+        aspect_median=float(np.median(np.abs(r))),
+        frames=int(a.size),
+        invalid_frames=n_inv,
+        missing_frames=n_miss,
+    )
+
+
+def mean_size_errors(items: Iterable[SizeErrors]) -> SizeErrors:
+    """Mean of per-run or per-sequence size figures over the items that have usable frames.
+
+    Items without usable frames are skipped and counted in ``skipped`` (never averaged in as NaN);
+    the result is NaN only when every item was skipped. Frame counts are summed over all items.
+    """
+    all_items = list(items)
+    if not all_items:
+        raise ValueError("mean_size_errors: no size figures to average")
+    used = [e for e in all_items if e.usable]
+    if used:
+        means = np.mean(np.array([e.values() for e in used], dtype=np.float64), axis=0)
+    else:
+        means = np.full(4, np.nan)
+    return SizeErrors(
+        log_area_median=float(means[0]),
+        log_area_p90=float(means[1]),
+        log_area_bias=float(means[2]),
+        aspect_median=float(means[3]),
+        frames=int(sum(e.frames for e in all_items)),
+        invalid_frames=int(sum(e.invalid_frames for e in all_items)),
+        missing_frames=int(sum(e.missing_frames for e in all_items)),
+        items=len(used),
+        skipped=len(all_items) - len(used),
+    )

@@ -6,12 +6,14 @@ ours or raw results published with other papers. Output (``--output``, default `
 
 * ``<output>/<tracker>/metrics.json``: the contract schema of architecture.md (rates in [0, 1], OTB
   averages of per-sequence curves, ``fps`` null when a tracker has no time files) plus the overall
-  curves and the conventions used;
-* ``<output>/report.md``: the overall table, the attribute tables in the layout of the COMET paper's
-  Tables 3 and 4 (trackers as rows, ``Overall`` then attributes as columns; one table of precision at
-  20 px, the UAVDT-style table, and one of AUC, the VisDrone-style table; best value **bold**, second
-  *italic*), and the target-size table; the same numbers as CSV (``overall.csv``,
-  ``attributes_precision.csv``, ``attributes_auc.csv``, ``sizes.csv``, ``sequences.csv``);
+  curves and the conventions used, and the box-size errors of every block (below);
+* ``<output>/report.md``: the overall table, the overall box-size table, the attribute tables in the
+  layout of the COMET paper's Tables 3 and 4 (trackers as rows, ``Overall`` then attributes as
+  columns; one table of precision at 20 px, the UAVDT-style table, and one of AUC, the VisDrone-style
+  table; best value **bold**, second *italic*), the target-size table and the box-size errors per
+  sequence; the same numbers as CSV (``overall.csv``, ``attributes_precision.csv``,
+  ``attributes_auc.csv``, ``sizes.csv``, ``sequences.csv``; the box-size figures are extra columns of
+  ``overall.csv`` and ``sequences.csv``);
 * ``<output>/success.png``, ``precision.png``, ``norm_precision.png`` (paper Fig. 4 style legends).
 
 Attribute rows use the sequence-level flags the dataset readers put in ``Sequence.attributes``
@@ -19,6 +21,16 @@ Attribute rows use the sequence-level flags the dataset readers put in ``Sequenc
 table slices *frames* by the ground truth's ``sqrt(w*h)`` (under 16 px, 16-32, 32-64, 64 and over) and
 pools them: every frame in a slice counts once (several runs of a sequence share one vote), because a
 per-sequence mean would let a sequence with two frames in a slice weigh as much as one with two hundred.
+
+Box-size errors (``metrics`` module docstring, "Box-size errors") say whether boxes are too small
+(shrinking onto part of the target), too large, or wrongly elongated, which centre error and IoU do not
+tell apart. Every ``metrics.json`` block (``overall`` and each of ``sequences``) gets
+``size_log_area_median``, ``size_log_area_p90``, ``size_log_area_bias`` (negative = too small),
+``aspect_error_median`` (natural logs: ``exp()`` is the factor; ``null`` where a sequence has no usable
+frame) and the counts ``size_frames``, ``size_invalid_frames`` (predictions with ``w`` or ``h <= 0``,
+left out) and ``size_missing_frames`` (no prediction, left out). ``overall`` holds the mean of the
+per-sequence figures (OTB: every sequence weighs the same) over the sequences with a usable frame,
+``size_sequences`` of them, and ``size_skipped_sequences`` says how many had none.
 
 Bad input: a result with too many rows is cut and one with too few is padded with "no prediction"
 rows that fail every threshold, each with a ``ResultFileWarning``; a non-numeric cell is a
@@ -47,12 +59,16 @@ from .metrics import (
     SIZE_BINS,
     SUCCESS_THRESHOLDS,
     Curves,
+    SIZE_ERROR_KEYS,
     FrameErrors,
+    SizeErrors,
     curves_from_errors,
     frame_errors,
     frames_per_second,
     mean_curves,
+    mean_size_errors,
     pooled_curves,
+    size_errors,
     target_size,
 )
 from .plots import plot_all
@@ -76,6 +92,8 @@ __all__ = [
     "attribute_names",
     "attribute_curves",
     "size_curves",
+    "sequence_size_errors",
+    "tracker_size_errors",
     "discover_trackers",
     "build_report",
     "cli_main",
@@ -90,7 +108,9 @@ PAPER_ATTRIBUTES: dict[str, tuple[str, ...]] = {
 
 @dataclass
 class SequenceScore:
-    """One tracker on one sequence: curves averaged over runs, per-run frame errors, speed."""
+    """One tracker on one sequence: curves averaged over runs, per-run frame errors, speed, and the
+    box-size errors averaged over runs (``None`` only when built by hand: ``sequence_size_errors``
+    then computes them from ``errors``)."""
 
     name: str
     curves: Curves
@@ -99,6 +119,7 @@ class SequenceScore:
     fps: Optional[float]
     timed_frames: int = 0
     seconds: float = 0.0
+    size: Optional[SizeErrors] = None
 
     @property
     def runs(self) -> int:
@@ -107,7 +128,8 @@ class SequenceScore:
 
 @dataclass
 class TrackerScore:
-    """One tracker on one dataset: per-sequence scores and the OTB-style overall curves."""
+    """One tracker on one dataset: per-sequence scores and the OTB-style overall curves and box-size
+    errors (``size``: mean over sequences; ``None`` only when built by hand)."""
 
     tracker: str
     dataset: str
@@ -118,6 +140,7 @@ class TrackerScore:
     fps: Optional[float] = None
     frames: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
+    size: Optional[SizeErrors] = None
 
 
 def _include_first(dataset: str) -> bool:
@@ -162,6 +185,7 @@ def _score_sequence(
         fps=fps,
         timed_frames=int(timed.size),
         seconds=float(timed.sum()),
+        size=mean_size_errors(size_errors(e) for e in errors),
     )
 
 
@@ -208,14 +232,35 @@ def score_tracker(
         include_first=include_first,
         fps=(timed / seconds) if seconds > 0 else None,
         frames=sum(s.frames for s in scores.values()),
+        size=mean_size_errors(s.size for s in scores.values() if s.size is not None),
     )
 
 
-def _summary(curves: Curves, fps: Optional[float], frames: int) -> dict[str, Any]:
+def sequence_size_errors(seq: SequenceScore) -> SizeErrors:
+    """Box-size errors of one sequence, averaged over its runs (computed from the frame errors if unset)."""
+    if seq.size is not None:
+        return seq.size
+    return mean_size_errors(size_errors(e) for e in seq.errors)
+
+
+def tracker_size_errors(score: TrackerScore) -> SizeErrors:
+    """Overall box-size errors of a tracker: the mean over sequences with a usable frame (OTB)."""
+    if score.size is not None:
+        return score.size
+    return mean_size_errors(sequence_size_errors(s) for s in score.sequences.values())
+
+
+def _summary(curves: Curves, fps: Optional[float], frames: int, size: Optional[SizeErrors] = None,
+             overall: bool = False) -> dict[str, Any]:
     out: dict[str, Any] = curves.scores()
     out["fps"] = None if fps is None else float(fps)
     out["frames"] = int(frames)
     out["scored_frames"] = int(curves.frames)
+    if size is not None:
+        out.update(size.to_dict())
+        if overall:
+            out["size_sequences"] = int(size.items)
+            out["size_skipped_sequences"] = int(size.skipped)
     return out
 
 
@@ -225,8 +270,10 @@ def metrics_dict(score: TrackerScore) -> dict[str, Any]:
     return {
         "tracker": score.tracker,
         "dataset": score.dataset,
-        "overall": _summary(score.overall, score.fps, score.frames),
-        "sequences": {n: _summary(s.curves, s.fps, s.frames) for n, s in score.sequences.items()},
+        "overall": _summary(score.overall, score.fps, score.frames, tracker_size_errors(score), overall=True),
+        "sequences": {
+            n: _summary(s.curves, s.fps, s.frames, sequence_size_errors(s)) for n, s in score.sequences.items()
+        },
         "runs": runs[-1] if runs else 0,
         "conventions": {
             "average": "mean of per-sequence curves (OTB); runs averaged per sequence",
@@ -236,6 +283,12 @@ def metrics_dict(score: TrackerScore) -> dict[str, Any]:
             "absent": score.absent,
             "include_first_frame": score.include_first,
             "fps": "timed frames / tracker seconds (init included); null without time files",
+            "size": "on counted frames with a valid GT and a finite prediction with w, h > 0: "
+                    "size_log_area_median / _p90 = median / 90th percentile (linear) of |log(pred area / GT area)|, "
+                    "size_log_area_bias = median of the signed log area ratio (negative: boxes too small), "
+                    "aspect_error_median = median |log((pred w/h) / (GT w/h))|; natural logs, exp() is the "
+                    "factor; runs averaged per sequence; overall = mean over sequences with a usable frame "
+                    "(size_sequences), the others skipped (size_skipped_sequences); null where none",
         },
         "curves": score.overall.to_dict(),
         "thresholds": {
@@ -341,6 +394,42 @@ def _score_columns(columns: list[list[Optional[float]]]) -> list[list[str]]:
     return [list(r) for r in zip(*cells)] if cells else []
 
 
+def _log_factor(v: Optional[float]) -> str:
+    """A natural-log ratio and its factor, e.g. ``-0.693 (x0.50)``; ``-`` where there is none."""
+    if v is None or not np.isfinite(v):
+        return "-"
+    return f"{v:.3f} (x{np.exp(v):.2f})"
+
+
+_SIZE_HEADERS = ["Area err. median", "Area err. p90", "Area bias", "Aspect err. median"]
+_SIZE_COUNT_HEADERS = ["Size frames", "w/h <= 0", "No box"]
+_SIZE_COUNT_KEYS = ["size_frames", "size_invalid_frames", "size_missing_frames"]
+_SIZE_NOTE = (
+    "Natural-log ratios to the ground truth, with the factor `exp()` in brackets: area error = "
+    "`|log(pred area / GT area)|` per frame (median and 90th percentile), area bias = median signed log "
+    "area ratio (**negative: boxes too small**, shrinking onto part of the target; positive: too large), "
+    "aspect error = `|log((pred w/h) / (GT w/h))|` (median). Lower is better; the bias is best at 0. "
+    "Computed on the scored frames with a visible target and a predicted box with w, h > 0; predictions "
+    "with w or h <= 0 (`w/h <= 0`) and missing ones (`No box`) are left out and counted. Overall figures "
+    "are means over sequences (OTB) of the per-sequence figures; sequences without a usable frame are "
+    "skipped and counted.\n"
+)
+
+
+def _size_cells(e: SizeErrors) -> list[str]:
+    return [_log_factor(v) for v in e.values()] + [str(e.frames), str(e.invalid_frames), str(e.missing_frames)]
+
+
+def _size_table(scores: list[TrackerScore]) -> str:
+    """Markdown table of the overall box-size errors, one row per tracker."""
+    rows = []
+    for s in scores:
+        z = tracker_size_errors(s)
+        seqs = f"{z.items}" + (f" ({z.skipped} skipped: no usable frame)" if z.skipped else "")
+        rows.append([s.tracker, *_size_cells(z), seqs])
+    return _markdown(["Tracker", *_SIZE_HEADERS, *_SIZE_COUNT_HEADERS, "Sequences"], rows)
+
+
 def _csv(headers: list[str], rows: list[list[Any]]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -371,10 +460,18 @@ def _tables(scores: list[TrackerScore], sequences: Seq[Sequence], dataset: str) 
         rows.append([s.tracker, *c, fps, str(s.frames)])
     md.append("## Overall\n")
     md.append(_markdown(["Tracker", "P@20", "NP@0.2", "S@0.5", "AUC", "FPS", "Frames"], rows))
+    sizes = [tracker_size_errors(s) for s in scores]
     files["overall.csv"] = _csv(
-        ["tracker", "precision", "norm_precision", "success_rate", "auc", "fps", "frames"],
-        [[s.tracker, *s.overall.scores().values(), s.fps, s.frames] for s in scores],
+        ["tracker", "precision", "norm_precision", "success_rate", "auc", "fps", "frames",
+         *SIZE_ERROR_KEYS, *_SIZE_COUNT_KEYS, "size_sequences", "size_skipped_sequences"],
+        [[s.tracker, *s.overall.scores().values(), s.fps, s.frames, *z.scores().values(),
+          *z.counts().values(), z.items, z.skipped] for s, z in zip(scores, sizes)],
     )
+
+    # box sizes, overall
+    md.append("## Box size\n")
+    md.append(_SIZE_NOTE)
+    md.append(_size_table(scores))
 
     # attributes (paper Tables 3 and 4)
     attrs = attribute_names(sequences, dataset)
@@ -423,11 +520,25 @@ def _tables(scores: list[TrackerScore], sequences: Seq[Sequence], dataset: str) 
     qrows = []
     for s in scores:
         for q in s.sequences.values():
-            qrows.append([s.tracker, q.name, q.frames, q.runs, *q.curves.scores().values(), q.fps])
+            z = sequence_size_errors(q)
+            qrows.append([s.tracker, q.name, q.frames, q.runs, *q.curves.scores().values(), q.fps,
+                          *z.scores().values(), *z.counts().values()])
     files["sequences.csv"] = _csv(
-        ["tracker", "sequence", "frames", "runs", "precision", "norm_precision", "success_rate", "auc", "fps"],
+        ["tracker", "sequence", "frames", "runs", "precision", "norm_precision", "success_rate", "auc", "fps",
+         *SIZE_ERROR_KEYS, *_SIZE_COUNT_KEYS],
         qrows,
     )
+    # box sizes per sequence: the trackers of one sequence next to each other
+    seq_names = list(dict.fromkeys(n for s in scores for n in s.sequences))
+    rows = []
+    for n in seq_names:
+        for s in scores:
+            q = s.sequences.get(n)
+            if q is not None:
+                rows.append([n, s.tracker, *_size_cells(sequence_size_errors(q))])
+    md.append("## Box size per sequence\n")
+    md.append("As in the box-size table above; `-`: no usable frame in that sequence (runs averaged).\n")
+    md.append(_markdown(["Sequence", "Tracker", *_SIZE_HEADERS, *_SIZE_COUNT_HEADERS], rows))
     md.append("\nPlots: `success.png`, `precision.png`, `norm_precision.png`.\n")
     files["report.md"] = "\n".join(md)
     return files
@@ -513,5 +624,7 @@ def cli_main(args: argparse.Namespace) -> int:
     md = rep["tables"]["report.md"]
     overall = md.split("## Overall\n", 1)[1].split("\n## ", 1)[0]
     print(overall.strip())
+    print("\nBox size (natural-log ratios to the GT, factor in brackets; area bias < 0: boxes too small):")
+    print(_size_table(rep["scores"]).strip())
     print(f"report: {out / 'report.md'} (tables, CSV and plots in {out})", file=sys.stderr)
     return 0

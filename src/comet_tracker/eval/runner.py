@@ -20,7 +20,9 @@ recorded for that sequence only; the others carry on, and the command exits non-
 summary. Afterwards the finished sequences are scored (``eval/report.py``): ``metrics.json`` and the
 precision/success plots are written beside the results, with ``settings.json`` (tracker, model,
 dataset, conventions, library versions) and, where the tracker exposes one, ``tracker_config.json``
-(its resolved configuration).
+(its resolved configuration). Two summary lines are printed: P@20, NP@0.2, S@0.5, AUC and FPS, then
+the box-size errors (``size_summary_line``: whether the boxes are too small, too large or wrongly
+elongated, which the rates above do not tell apart).
 """
 from __future__ import annotations
 
@@ -46,7 +48,7 @@ import numpy as np
 from .. import __version__
 from ..config import parse_overrides
 from ..data.sequence import Sequence
-from .metrics import curves_from_errors, frame_errors
+from .metrics import SizeErrors, curves_from_errors, frame_errors
 from .peers import PEER_TRACKERS, create_peer
 from .results import atomic_write_text, count_rows, run_paths, write_boxes, write_times
 
@@ -58,6 +60,7 @@ __all__ = [
     "resolve_tracker",
     "track_sequence",
     "evaluate",
+    "size_summary_line",
     "cli_main",
 ]
 
@@ -495,6 +498,27 @@ def evaluate(
 # --------------------------------------------------------------------------------------------------
 # CLI
 # --------------------------------------------------------------------------------------------------
+def size_summary_line(name: str, size: SizeErrors) -> str:
+    """The box-size line ``eval`` prints after its scores (``metrics`` module docstring, "Box-size errors").
+
+    Natural-log figures with their factor ``exp()``: the median and 90th percentile of
+    ``|log(pred area / GT area)|``, the signed median (bias; negative = boxes too small, shrinking onto
+    part of the target) and the median ``|log aspect-ratio error|``, then how many sequences they
+    average and how many were skipped for having no usable frame (never silently).
+    """
+    skipped = f", {size.skipped} skipped: no usable frame" if size.skipped else ""
+    counts = f"{size.items} sequences{skipped}"
+    if size.invalid_frames:
+        counts += f"; {size.invalid_frames} frames with w or h <= 0 left out"
+    if not size.usable:
+        return f"{name} box size: no frame with a usable predicted and true box ({counts})"
+    a, p90, bias, asp = size.values()
+    trend = "too small" if bias < 0 else ("too large" if bias > 0 else "unbiased")
+    return (f"{name} box size: |log area ratio| median {a:.3f} (x{np.exp(a):.2f}) p90 {p90:.3f} "
+            f"(x{np.exp(p90):.2f}), bias {bias:+.3f} (area x{np.exp(bias):.2f}, {trend}), "
+            f"|log aspect ratio| median {asp:.3f} (x{np.exp(asp):.2f})  ({counts})")
+
+
 def _versions() -> dict[str, str]:
     from importlib import metadata
 
@@ -538,7 +562,7 @@ def _check_settings(folder: Path, settings: dict[str, Any]) -> None:
 def cli_main(args: argparse.Namespace) -> int:
     """``comet-tracker eval``: run, save, score and plot (exit 1 when any sequence failed)."""
     from ..data import load_dataset
-    from .report import score_tracker, write_tracker_outputs
+    from .report import score_tracker, tracker_size_errors, write_tracker_outputs
 
     absent = getattr(args, "absent", None) or "exclude"
     root = Path(args.root)
@@ -613,6 +637,7 @@ def cli_main(args: argparse.Namespace) -> int:
         fps = "-" if score.fps is None else f"{score.fps:.1f}"
         print(f"{name} on {args.dataset}: P@20 {o.precision_score:.3f}  NP@0.2 {o.norm_precision_score:.3f}  "
               f"S@0.5 {o.success_rate:.3f}  AUC {o.auc:.3f}  FPS {fps}  ({len(scored)} sequences) -> {path}")
+        print(size_summary_line(name, tracker_size_errors(score)))
     if run.failed:
         print(f"eval: {len(run.failed)} of {len(run.outcomes)} sequence runs failed:", file=sys.stderr)
         for o in run.failed:
