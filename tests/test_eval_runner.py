@@ -305,3 +305,26 @@ def test_size_summary_line_counts_skipped_sequences_and_never_prints_nan():
     line = size_summary_line("t", nothing)
     assert "no frame with a usable predicted and true box" in line and "3 skipped" in line
     assert "nan" not in line.lower()
+
+
+def test_cli_eval_dataset_option_canvas_is_used_recorded_and_checked(tmp_path, capsys):
+    """``--dataset-option canvas=true``: crop sequences are scored as frame canvases in frame pixels,
+    the option is recorded in settings.json, a re-run without it is refused, and a bad option is an error."""
+    from test_crop_sequences import make_crop_seq
+
+    root = tmp_path / "crops"
+    n = 8
+    crops = [(i + 1, 100 + 3 * i, 40 + 2 * i, 1.0, 320, 200) for i in range(n)]
+    gt = [(30.0, 25.0, 16.0, 14.0)] * n  # the target stays at the crop centre; the crop moves
+    make_crop_seq(root, "s", crops, gt, sizes=[(80, 64)])
+    out = tmp_path / "out"
+    assert _eval(root, out, "--dataset-option", "canvas=true") == 0
+    rows = (out / "csrt" / "s.txt").read_text().splitlines()
+    assert [float(v) for v in rows[0].split(",")] == [130.0, 65.0, 16.0, 14.0]  # frame pixels
+    settings = json.loads((out / "csrt" / "settings.json").read_text())
+    assert settings["dataset_options"] == {"canvas": True}
+    capsys.readouterr()
+    assert _eval(root, out) != 0
+    assert "dataset_options {'canvas': True}" in capsys.readouterr().err
+    assert _eval(root, tmp_path / "out2", "--dataset-option", "no_such_option=1") != 0
+    assert "no_such_option" in capsys.readouterr().err

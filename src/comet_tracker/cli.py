@@ -64,6 +64,8 @@ def add_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", default=None, help="zoo name or checkpoint for COMET-family trackers")
     p.add_argument("--output", required=True, type=Path, help="results folder")
     p.add_argument("--sequences", type=_csv_list, default=None, metavar="A,B", help="only these sequences")
+    p.add_argument("--dataset-option", action="append", default=[], metavar="KEY=VALUE", dest="dataset_options",
+                   help="a reader option (TOML value), e.g. canvas=true for crop sequences as frame canvases; repeatable")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
     p.add_argument("--runs", type=int, default=1, help="repeat stochastic trackers K times and report the mean")
     p.add_argument("--peer-models", type=Path, default=None, help="folder with NanoTrack / VitTrack ONNX files")
@@ -84,6 +86,8 @@ def add_report(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--trackers", type=_csv_list, default=None, metavar="A,B", help="default: every sub-folder")
     p.add_argument("--output", type=Path, default=None, help="default: the results folder")
     p.add_argument("--sequences", type=_csv_list, default=None, metavar="A,B", help="only these sequences")
+    p.add_argument("--dataset-option", action="append", default=[], metavar="KEY=VALUE", dest="dataset_options",
+                   help="a reader option (TOML value), as given to eval; repeatable")
     p.add_argument("--absent", choices=("exclude", "fail", "pytracking"), default="exclude",
                    help="how frames without a visible target are scored (default: exclude them)")
     p.set_defaults(func=_dispatch("comet_tracker.eval.report"))

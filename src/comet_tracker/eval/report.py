@@ -47,7 +47,7 @@ import sys
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Optional, Sequence as Seq
+from typing import Any, Iterable, Mapping, Optional, Sequence as Seq
 
 import numpy as np
 
@@ -590,12 +590,30 @@ def build_report(
     return {"scores": scores, "files": written, "tables": tables}
 
 
-def _load_sequences(dataset: str, root: Path, names: Optional[Seq[str]]) -> list[Sequence]:
+def dataset_options(items: Optional[Seq[str]]) -> dict[str, Any]:
+    """``--dataset-option KEY=VALUE`` items (TOML values) as reader keyword options."""
+    from ..config import parse_overrides
+
+    out: dict[str, Any] = {}
+    for key, value in parse_overrides(list(items or [])):
+        if "." in key:
+            raise ValueError(f"--dataset-option {key}: expected a plain option name")
+        out[key] = value
+    return out
+
+
+def load_sequences(
+    dataset: str, root: Path, names: Optional[Seq[str]], options: Optional[Mapping[str, Any]] = None
+) -> list[Sequence]:
+    """The sequences ``eval`` and ``report`` score: ``load_dataset`` plus errors that name the flag."""
     from ..data import load_dataset
 
     if not Path(root).is_dir():
         raise FileNotFoundError(f"--root: dataset root not found: {root}")
-    seqs = load_dataset(dataset, root, sequences=names)
+    try:
+        seqs = load_dataset(dataset, root, sequences=names, **dict(options or {}))
+    except TypeError as exc:  # an option the reader does not take
+        raise ValueError(f"--dataset-option: {dataset} does not take {sorted(options or {})}: {exc}") from None
     if not seqs:
         raise FileNotFoundError(f"--root {root}: no {dataset} sequences found")
     if names:
@@ -612,7 +630,8 @@ def _show_warning(message: Any, category: Any, filename: str, lineno: int, file:
 def cli_main(args: argparse.Namespace) -> int:
     """``comet-tracker report``: score existing result files and write metrics, tables and plots."""
     absent = getattr(args, "absent", None) or "exclude"
-    sequences = _load_sequences(args.dataset, Path(args.root), getattr(args, "sequences", None))
+    sequences = load_sequences(args.dataset, Path(args.root), getattr(args, "sequences", None),
+                               dataset_options(getattr(args, "dataset_options", None)))
     with warnings.catch_warnings():
         warnings.simplefilter("always", ResultFileWarning)
         warnings.showwarning = _show_warning

@@ -539,7 +539,7 @@ def _versions() -> dict[str, str]:
     return out
 
 
-_SETTINGS_KEYS = ("tracker", "model", "dataset", "runs", "overrides")
+_SETTINGS_KEYS = ("tracker", "model", "dataset", "dataset_options", "runs", "overrides")
 
 
 def _check_settings(folder: Path, settings: dict[str, Any]) -> None:
@@ -561,8 +561,7 @@ def _check_settings(folder: Path, settings: dict[str, Any]) -> None:
 
 def cli_main(args: argparse.Namespace) -> int:
     """``comet-tracker eval``: run, save, score and plot (exit 1 when any sequence failed)."""
-    from ..data import load_dataset
-    from .report import score_tracker, tracker_size_errors, write_tracker_outputs
+    from .report import dataset_options, load_sequences, score_tracker, tracker_size_errors, write_tracker_outputs
 
     absent = getattr(args, "absent", None) or "exclude"
     root = Path(args.root)
@@ -575,13 +574,8 @@ def cli_main(args: argparse.Namespace) -> int:
         if spec.kind == "peer":
             raise ValueError(f"--set: TrackerConfig overrides apply to COMET-family trackers, not to {spec.name!r}")
         spec = dataclasses.replace(spec, overrides=tuple(overrides))
-    sequences = load_dataset(args.dataset, root, sequences=args.sequences)
-    if not sequences:
-        raise FileNotFoundError(f"--root {root}: no {args.dataset} sequences found")
-    if args.sequences:
-        missing = sorted(set(args.sequences) - {s.name for s in sequences})
-        if missing:
-            raise ValueError(f"--sequences: not in {args.dataset} at {root}: {', '.join(missing)}")
+    options = dataset_options(getattr(args, "dataset_options", None))
+    sequences = load_sequences(args.dataset, root, args.sequences, options)
     runs = 1 if spec.deterministic else int(args.runs)
     threads = args.threads or _default_threads(args.workers)
     folder = Path(args.output) / name
@@ -589,6 +583,7 @@ def cli_main(args: argparse.Namespace) -> int:
         "tracker": name,
         "model": None if spec.kind == "peer" else spec.name,
         "dataset": args.dataset,
+        "dataset_options": options,
         "runs": runs,
         "root": str(root.resolve()),
         "sequences": [s.name for s in sequences],
