@@ -85,7 +85,6 @@ __all__ = [
     "jitter_gt_boxes",
     "candidate_boxes",
     "select_frames",
-    "refine_kwargs",
     "resolve_model_spec",
     "load_model",
     "calibrate_sequence",
@@ -342,35 +341,6 @@ def load_model(spec: str, device: str = "cpu", **overrides: Any) -> tuple[str, "
     return label, tracker
 
 
-def refine_kwargs(cfg: Any) -> dict[str, Any]:
-    """The keyword arguments ``Tracker._refine`` passes to :func:`refine_boxes`, from a ``TrackerConfig``."""
-    return dict(
-        iterations=cfg.box_refinement_iter,
-        step_length=cfg.box_refinement_step_length,
-        step_decay=cfg.box_refinement_step_decay,
-        cle_step=cfg.cle_step,
-        cle_kind=cfg.cle_objective,
-        top_k=cfg.iounet_k,
-        maximal_aspect_ratio=cfg.maximal_aspect_ratio,
-        rescore_after_last_step=cfg.rescore_after_last_step,
-        topk_weighting=cfg.topk_weighting,
-    )
-
-
-def _predictor(tracker: "Tracker", test: Any) -> Callable[[Tensor], tuple[Tensor, Optional[Tensor]]]:
-    """This frame's refinement predictor, built as ``Tracker._refine`` builds it."""
-    box_head = getattr(tracker, "_box_head", None)
-    if box_head is not None:
-        return box_head.bind(test)  # closed-form values and gradients
-    head, modulation = tracker.head, tracker.modulation
-
-    def predict(b: Tensor) -> tuple[Tensor, Optional[Tensor]]:
-        iou, cle = head.predict(modulation, test, b[None])
-        return iou[0, 0], (cle[0, 0] if cle is not None else None)
-
-    return predict
-
-
 # --------------------------------------------------------------------------------------------------
 # records
 # --------------------------------------------------------------------------------------------------
@@ -451,6 +421,7 @@ def _run_frame(
     tracker: "Tracker", image: np.ndarray, gt: np.ndarray, frame: int, name: str, config: CalibrationConfig
 ) -> FrameRecord:
     from ..track.refine import jitter_boxes, refine_boxes
+    from ..track.tracker import refine_kwargs
 
     rng = _frame_rng(config.seed, name, frame)
     T = _search_transform(tracker, gt, rng, config.center_shift)
@@ -461,7 +432,7 @@ def _run_frame(
     with torch.no_grad():
         feats = tracker.backbone.features(crop)
         test = tracker._test_features(feats)
-    predict = _predictor(tracker, test)
+    predict = tracker.refinement_predictor(test)
     bt = torch.tensor(boxes, dtype=torch.float32, device=tracker.device)
     with torch.no_grad():
         iou, cle = predict(bt)

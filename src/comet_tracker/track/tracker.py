@@ -236,6 +236,21 @@ def _tree_mean0(x: Any) -> Any:
     raise ValueError(f"modulation: expected a tensor or a tuple of tensors, got {type(x).__name__}")
 
 
+def refine_kwargs(cfg: TrackerConfig) -> dict[str, Any]:
+    """The keyword arguments of :func:`refine_boxes` that a ``TrackerConfig`` sets (Algorithm 2's n, beta, K...)."""
+    return dict(
+        iterations=cfg.box_refinement_iter,
+        step_length=cfg.box_refinement_step_length,
+        step_decay=cfg.box_refinement_step_decay,
+        cle_step=cfg.cle_step,
+        cle_kind=cfg.cle_objective,
+        top_k=cfg.iounet_k,
+        maximal_aspect_ratio=cfg.maximal_aspect_ratio,
+        rescore_after_last_step=cfg.rescore_after_last_step,
+        topk_weighting=cfg.topk_weighting,
+    )
+
+
 def predicted_iou(score: float) -> float:
     """The head's refinement score in IoU units, clamped to [0, 1].
 
@@ -762,6 +777,19 @@ class Tracker:
         else:
             self._wait_pending()
 
+    def refinement_predictor(self, test: Any) -> Callable[[Tensor], tuple[Tensor, Optional[Tensor]]]:
+        """Algorithm 2's predictor on this frame's head ``test`` features: ``boxes (N, 4) -> (iou, cle)``
+        in crop pixels, with closed-form box gradients when the head supports them (else autograd)."""
+        if self._box_head is not None:
+            return self._box_head.bind(test)  # closed-form values and gradients
+        head, modulation = self.head, self.modulation
+
+        def predict(b: Tensor) -> tuple[Tensor, Optional[Tensor]]:
+            iou, cle = head.predict(modulation, test, b[None])
+            return iou[0, 0], (cle[0, 0] if cle is not None else None)
+
+        return predict
+
     def _refine(self, test: Any, T: CropTransform, update_scale: bool) -> RefineResult:
         """Algorithm 2 in this frame's crop on the head's ``test`` features; updates ``pos`` (and the
         size when ``update_scale``)."""
@@ -769,29 +797,7 @@ class Tracker:
         init = np.concatenate([self.pos - self.target_sz / 2.0, self.target_sz])
         init_crop = torch.tensor(T.box_to_crop(init), dtype=torch.float32, device=self.device)
         boxes = jitter_boxes(init_crop, cfg.num_init_random_boxes, cfg.box_jitter_pos, cfg.box_jitter_sz, self.gen)
-        predict: Any
-        if self._box_head is not None:
-            predict = self._box_head.bind(test)  # closed-form values and gradients
-        else:
-            head, modulation = self.head, self.modulation
-
-            def predict(b: Tensor) -> tuple[Tensor, Optional[Tensor]]:
-                iou, cle = head.predict(modulation, test, b[None])
-                return iou[0, 0], (cle[0, 0] if cle is not None else None)
-
-        result = refine_boxes(
-            predict,
-            boxes,
-            iterations=cfg.box_refinement_iter,
-            step_length=cfg.box_refinement_step_length,
-            step_decay=cfg.box_refinement_step_decay,
-            cle_step=cfg.cle_step,
-            cle_kind=cfg.cle_objective,
-            top_k=cfg.iounet_k,
-            maximal_aspect_ratio=cfg.maximal_aspect_ratio,
-            rescore_after_last_step=cfg.rescore_after_last_step,
-            topk_weighting=cfg.topk_weighting,
-        )
+        result = refine_boxes(self.refinement_predictor(test), boxes, **refine_kwargs(cfg))
         if result.box is None:
             return result
         box = np.asarray(T.box_to_image(result.box.detach().cpu().double().numpy()), dtype=np.float64)
