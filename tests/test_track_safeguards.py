@@ -92,3 +92,24 @@ def test_tracker_applies_the_bound_frame_by_frame(lite0):
     assert free[:, 0].max() > math.log(1.05) or free[:, 1].max() > math.log(1.1)  # the bound has work to do
     bounded = changes(max_scale_change=1.05, max_aspect_change=1.1)
     assert bounded[:, 0].max() <= math.log(1.05) + 1e-9 and bounded[:, 1].max() <= math.log(1.1) + 1e-9
+
+
+def test_size_update_margin_keeps_the_size_unless_the_head_prefers_the_new_one(lite0):
+    """``size_update_margin``: a margin no predicted-IoU gain can reach freezes the size (the position
+    still moves); the decision compares the head's IoU of the refined box and of the old-size box."""
+    pytest.importorskip("onnxruntime")
+    from test_track_speedpaths import light_config, moving_target_frames, random_net
+
+    from comet_tracker.track.tracker import Tracker
+
+    frames, box = moving_target_frames(5, seed=2)
+    tr = Tracker(lite0, random_net("comet", seed=5), light_config(size_update_margin=0.999))
+    tr.initialize(frames[0], box)
+    size0, pos0 = tr.target_sz.copy(), tr.pos.copy()
+    for f in frames[1:]:
+        tr.track(f)
+        assert np.array_equal(tr.target_sz, size0)
+    assert not np.array_equal(tr.pos, pos0)
+    tr.close()
+    with pytest.raises(ConfigError, match="size_update_margin"):
+        TrackerConfig(size_update_margin=1.0)

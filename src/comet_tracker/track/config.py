@@ -170,6 +170,11 @@ class TrackerConfig:
         max_scale_change: bound on the per-frame change of the scale ``sqrt(w*h)``, a factor ``>= 1``
             (the new scale stays within ``[1/r, r]`` times the old; 0: no bound).
         max_aspect_change: the same bound on the aspect ratio ``w/h`` (0: no bound).
+        size_update_margin: keep the previous size unless the refined box's predicted IoU beats that of
+            the same centre at the previous size by at least this much (IoU units; 0: off). A head
+            with a small systematic preference for smaller (or larger) boxes moves the size a few
+            percent per frame, which compounds over a video; such moves gain little predicted IoU,
+            while a real size change gains more, so a margin stops the drift and keeps real changes.
 
     Asynchronous filter update (beyond the paper and ATOM; ``0`` is their behaviour)
         filter_update_delay: frames by which a filter CG result is applied late. ATOM (``0``) scores
@@ -298,6 +303,7 @@ class TrackerConfig:
     min_size_update_iou: float = 0.0
     max_scale_change: float = 0.0
     max_aspect_change: float = 0.0
+    size_update_margin: float = 0.0
     # -- occlusion handling (beyond the paper)
     lost_motion_model: Literal["none", "constant_velocity"] = "none"
     velocity_momentum: float = 0.2
@@ -367,6 +373,8 @@ class TrackerConfig:
         _count("max_extrapolation_frames", self.max_extrapolation_frames)
         if not (0.0 < self.size_update_rate <= 1.0):
             raise ConfigError(f"size_update_rate: expected a value in (0, 1], got {self.size_update_rate!r}")
+        if not (0.0 <= self.size_update_margin < 1.0):
+            raise ConfigError(f"size_update_margin: expected a value in [0, 1), got {self.size_update_margin!r}")
         if not (0.0 <= self.min_size_update_iou < 1.0):
             raise ConfigError(f"min_size_update_iou: expected a value in [0, 1), got {self.min_size_update_iou!r}")
         for name in ("max_scale_change", "max_aspect_change"):

@@ -270,7 +270,7 @@ def safeguarded_size(old: np.ndarray, refined: np.ndarray, score: float, cfg: Tr
     weight ``size_update_rate`` (times the predicted IoU with ``size_update_iou_weighting``); bound
     the change of scale ``sqrt(w*h)`` by ``max_scale_change`` and of aspect ``w/h`` by
     ``max_aspect_change``. Every step works on logs, so the result is positive and finite whenever
-    ``old`` is.
+    ``old`` is. (``size_update_margin`` is decided before, in ``Tracker._refine``: it needs the head.)
     """
     refined = np.asarray(refined, dtype=np.float64)
     old = np.asarray(old, dtype=np.float64)
@@ -790,6 +790,16 @@ class Tracker:
 
         return predict
 
+    def _size_change_pays(self, test: Any, T: CropTransform, box: np.ndarray) -> bool:
+        """``size_update_margin``: whether the refined box beats the same centre at the previous size by
+        at least the margin in predicted IoU (one forward pass on the two boxes)."""
+        keep = np.concatenate([box[:2] + box[2:] / 2.0 - self.target_sz / 2.0, self.target_sz])
+        both = torch.tensor(np.stack([T.box_to_crop(box), T.box_to_crop(keep)]), dtype=torch.float32, device=self.device)
+        with torch.no_grad():
+            iou, _ = self.refinement_predictor(test)(both)
+        new, old = (0.5 * float(v) for v in iou.reshape(-1)[:2])  # 2 IoU - 1 units -> IoU differences
+        return bool(new - old >= self.config.size_update_margin) or not math.isfinite(new - old)
+
     def _refine(self, test: Any, T: CropTransform, update_scale: bool) -> RefineResult:
         """Algorithm 2 in this frame's crop on the head's ``test`` features; updates ``pos`` (and the
         size when ``update_scale``)."""
@@ -804,6 +814,8 @@ class Tracker:
         if not np.all(np.isfinite(box)):
             return result
         self.pos = self._clamp_position(box[:2] + box[2:] / 2.0)
+        if update_scale and cfg.size_update_margin > 0.0 and not self._size_change_pays(test, T, box):
+            update_scale = False
         if update_scale:
             self.target_sz = safeguarded_size(self.target_sz, np.maximum(box[2:], 1e-3), result.score, cfg)
             self._set_scale(math.sqrt(float(np.prod(self.target_sz)) / float(np.prod(self.base_target_sz))))
