@@ -114,7 +114,7 @@ def main() -> None:
         lines.append(f"  - {d['name']} ({d.get('split') or '-'}): {d['sequences']} sequences, {d['frames']} frames, "
                      f"sampling probability {d['probability']:.3f}")
     if published["validation_loss_curve"]:
-        lines += ["- validation loss (held-out DOTA detection images + generated validation streams):"]
+        lines += ["- validation loss (pair-level, on the recipe's validation datasets; see the JSON card):"]
     for r in published["validation_loss_curve"]:
         lines.append(f"  - step {r['step']}: loss {r['loss']:.4f} (IoU {r['loss_iou']:.4f}, CLE {r['loss_cle']:.4f})")
     if evals:

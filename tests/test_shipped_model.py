@@ -53,14 +53,17 @@ def test_load_tracker_refuses_a_tampered_bundled_head(monkeypatch):
 
 
 def test_shipped_model_carries_its_tracker_settings_and_overrides_win():
-    """The card's ``tracker`` table (occlusion handling) applies by zoo name and by file path alike,
+    """The card's ``tracker`` table (the scale-drift bounds) applies by zoo name and by file path alike,
     and ``load_tracker`` keyword overrides (e.g. the paper's behaviour) take precedence."""
     _, card = load_head(HEAD)
     settings = card.get("tracker") or {}
-    assert settings.get("lost_motion_model") == "constant_velocity"
+    assert settings.get("max_scale_change") == 1.05 and settings.get("max_aspect_change") == 1.1
     by_name, by_path = load_tracker("comet-lite0"), load_tracker(str(HEAD))
-    assert by_name.config.lost_motion_model == by_path.config.lost_motion_model == "constant_velocity"
-    assert load_tracker("comet-lite0", lost_motion_model="none").config.lost_motion_model == "none"
+    for t in (by_name, by_path):
+        assert (t.config.max_scale_change, t.config.max_aspect_change) == (1.05, 1.1)
+        assert t.config.lost_motion_model == "none"  # the paper's occlusion behaviour
+    paper = load_tracker("comet-lite0", max_scale_change=0.0, max_aspect_change=0.0)
+    assert (paper.config.max_scale_change, paper.config.max_aspect_change) == (0.0, 0.0)
 
 
 @pytest.mark.parametrize("damage", ["truncate", "flip_weight_byte", "garbage"])

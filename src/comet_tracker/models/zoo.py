@@ -93,7 +93,7 @@ ZOO: dict[str, ZooEntry] = {
             backbone="efficientnet_lite0",
             head_file="comet-lite0.safetensors",
             # Recorded when the trained head is published into src/comet_tracker/weights/.
-            head_sha256="186e2f828448958a5433bc9a9a17f42ca7cb30516a517d4a6415975e718e7606",
+            head_sha256="60232457eb1da81a0f9fbba1f016532252272e19ec37a928cf288ec0d598c2e1",
             licence=_LITE_LICENCE,
             training_data="see the model card (comet-lite0.json beside the weights)",
         ),
