@@ -47,7 +47,7 @@ def _loss_curve(run: Path, step: int) -> list[dict]:
             for r in csv.DictReader(fh):
                 if r["phase"] == "val" and int(r["step"]) <= step and int(r["step"]) > 0:
                     rows.append({"step": int(r["step"]), "loss": float(r["loss"]), "loss_iou": float(r["loss_iou"]),
-                                 "loss_cle": float(r["loss_cle"])})
+                                 "loss_cle": float(r.get("loss_cle") or 0.0)})
     return rows
 
 

@@ -103,7 +103,7 @@ ZOO: dict[str, ZooEntry] = {
             variant="atom",
             backbone="efficientnet_lite0",
             head_file="atom-lite0.safetensors",
-            head_sha256="689663d9927cd8e7e4f5ace0627545497c44d98b8bf38259e2efd42feeb25fff",
+            head_sha256="6226d91d2d4c3b52ab5d49e10725ab7345a54ee160eec2fc0bff58d331ea31f8",
             licence=_LITE_LICENCE,
             training_data="see the model card (atom-lite0.json beside the weights)",
         ),
