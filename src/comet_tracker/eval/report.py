@@ -46,6 +46,7 @@ import json
 import sys
 import warnings
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Optional, Sequence as Seq
 
@@ -92,8 +93,6 @@ __all__ = [
     "attribute_names",
     "attribute_curves",
     "size_curves",
-    "sequence_size_errors",
-    "tracker_size_errors",
     "discover_trackers",
     "build_report",
     "cli_main",
@@ -108,9 +107,8 @@ PAPER_ATTRIBUTES: dict[str, tuple[str, ...]] = {
 
 @dataclass
 class SequenceScore:
-    """One tracker on one sequence: curves averaged over runs, per-run frame errors, speed, and the
-    box-size errors averaged over runs (``None`` only when built by hand: ``sequence_size_errors``
-    then computes them from ``errors``)."""
+    """One tracker on one sequence: curves averaged over runs, per-run frame errors, speed, and
+    (``size``, derived from ``errors``) the box-size errors averaged over runs."""
 
     name: str
     curves: Curves
@@ -119,7 +117,11 @@ class SequenceScore:
     fps: Optional[float]
     timed_frames: int = 0
     seconds: float = 0.0
-    size: Optional[SizeErrors] = None
+
+    @cached_property
+    def size(self) -> SizeErrors:
+        """Box-size errors, averaged over the runs that have a usable frame."""
+        return mean_size_errors(size_errors(e) for e in self.errors)
 
     @property
     def runs(self) -> int:
@@ -128,8 +130,8 @@ class SequenceScore:
 
 @dataclass
 class TrackerScore:
-    """One tracker on one dataset: per-sequence scores and the OTB-style overall curves and box-size
-    errors (``size``: mean over sequences; ``None`` only when built by hand)."""
+    """One tracker on one dataset: per-sequence scores and the OTB-style overall curves and (``size``,
+    derived from the sequences) box-size errors."""
 
     tracker: str
     dataset: str
@@ -140,7 +142,11 @@ class TrackerScore:
     fps: Optional[float] = None
     frames: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
-    size: Optional[SizeErrors] = None
+
+    @cached_property
+    def size(self) -> SizeErrors:
+        """Overall box-size errors: the mean over the sequences with a usable frame (OTB)."""
+        return mean_size_errors(s.size for s in self.sequences.values())
 
 
 def _include_first(dataset: str) -> bool:
@@ -185,7 +191,6 @@ def _score_sequence(
         fps=fps,
         timed_frames=int(timed.size),
         seconds=float(timed.sum()),
-        size=mean_size_errors(size_errors(e) for e in errors),
     )
 
 
@@ -232,35 +237,20 @@ def score_tracker(
         include_first=include_first,
         fps=(timed / seconds) if seconds > 0 else None,
         frames=sum(s.frames for s in scores.values()),
-        size=mean_size_errors(s.size for s in scores.values() if s.size is not None),
     )
 
 
-def sequence_size_errors(seq: SequenceScore) -> SizeErrors:
-    """Box-size errors of one sequence, averaged over its runs (computed from the frame errors if unset)."""
-    if seq.size is not None:
-        return seq.size
-    return mean_size_errors(size_errors(e) for e in seq.errors)
-
-
-def tracker_size_errors(score: TrackerScore) -> SizeErrors:
-    """Overall box-size errors of a tracker: the mean over sequences with a usable frame (OTB)."""
-    if score.size is not None:
-        return score.size
-    return mean_size_errors(sequence_size_errors(s) for s in score.sequences.values())
-
-
-def _summary(curves: Curves, fps: Optional[float], frames: int, size: Optional[SizeErrors] = None,
-             overall: bool = False) -> dict[str, Any]:
+def _summary(
+    curves: Curves, fps: Optional[float], frames: int, size: SizeErrors, overall: bool = False
+) -> dict[str, Any]:
     out: dict[str, Any] = curves.scores()
     out["fps"] = None if fps is None else float(fps)
     out["frames"] = int(frames)
     out["scored_frames"] = int(curves.frames)
-    if size is not None:
-        out.update(size.to_dict())
-        if overall:
-            out["size_sequences"] = int(size.items)
-            out["size_skipped_sequences"] = int(size.skipped)
+    out.update(size.to_dict())
+    if overall:
+        out["size_sequences"] = int(size.items)
+        out["size_skipped_sequences"] = int(size.skipped)
     return out
 
 
@@ -270,9 +260,9 @@ def metrics_dict(score: TrackerScore) -> dict[str, Any]:
     return {
         "tracker": score.tracker,
         "dataset": score.dataset,
-        "overall": _summary(score.overall, score.fps, score.frames, tracker_size_errors(score), overall=True),
+        "overall": _summary(score.overall, score.fps, score.frames, score.size, overall=True),
         "sequences": {
-            n: _summary(s.curves, s.fps, s.frames, sequence_size_errors(s)) for n, s in score.sequences.items()
+            n: _summary(s.curves, s.fps, s.frames, s.size) for n, s in score.sequences.items()
         },
         "runs": runs[-1] if runs else 0,
         "conventions": {
@@ -424,7 +414,7 @@ def _size_table(scores: list[TrackerScore]) -> str:
     """Markdown table of the overall box-size errors, one row per tracker."""
     rows = []
     for s in scores:
-        z = tracker_size_errors(s)
+        z = s.size
         seqs = f"{z.items}" + (f" ({z.skipped} skipped: no usable frame)" if z.skipped else "")
         rows.append([s.tracker, *_size_cells(z), seqs])
     return _markdown(["Tracker", *_SIZE_HEADERS, *_SIZE_COUNT_HEADERS, "Sequences"], rows)
@@ -460,7 +450,7 @@ def _tables(scores: list[TrackerScore], sequences: Seq[Sequence], dataset: str) 
         rows.append([s.tracker, *c, fps, str(s.frames)])
     md.append("## Overall\n")
     md.append(_markdown(["Tracker", "P@20", "NP@0.2", "S@0.5", "AUC", "FPS", "Frames"], rows))
-    sizes = [tracker_size_errors(s) for s in scores]
+    sizes = [s.size for s in scores]
     files["overall.csv"] = _csv(
         ["tracker", "precision", "norm_precision", "success_rate", "auc", "fps", "frames",
          *SIZE_ERROR_KEYS, *_SIZE_COUNT_KEYS, "size_sequences", "size_skipped_sequences"],
@@ -520,7 +510,7 @@ def _tables(scores: list[TrackerScore], sequences: Seq[Sequence], dataset: str) 
     qrows = []
     for s in scores:
         for q in s.sequences.values():
-            z = sequence_size_errors(q)
+            z = q.size
             qrows.append([s.tracker, q.name, q.frames, q.runs, *q.curves.scores().values(), q.fps,
                           *z.scores().values(), *z.counts().values()])
     files["sequences.csv"] = _csv(
@@ -535,7 +525,7 @@ def _tables(scores: list[TrackerScore], sequences: Seq[Sequence], dataset: str) 
         for s in scores:
             q = s.sequences.get(n)
             if q is not None:
-                rows.append([n, s.tracker, *_size_cells(sequence_size_errors(q))])
+                rows.append([n, s.tracker, *_size_cells(q.size)])
     md.append("## Box size per sequence\n")
     md.append("As in the box-size table above; `-`: no usable frame in that sequence (runs averaged).\n")
     md.append(_markdown(["Sequence", "Tracker", *_SIZE_HEADERS, *_SIZE_COUNT_HEADERS], rows))

@@ -561,7 +561,7 @@ def _check_settings(folder: Path, settings: dict[str, Any]) -> None:
 
 def cli_main(args: argparse.Namespace) -> int:
     """``comet-tracker eval``: run, save, score and plot (exit 1 when any sequence failed)."""
-    from .report import dataset_options, load_sequences, score_tracker, tracker_size_errors, write_tracker_outputs
+    from .report import dataset_options, load_sequences, score_tracker, write_tracker_outputs
 
     absent = getattr(args, "absent", None) or "exclude"
     root = Path(args.root)
@@ -632,7 +632,7 @@ def cli_main(args: argparse.Namespace) -> int:
         fps = "-" if score.fps is None else f"{score.fps:.1f}"
         print(f"{name} on {args.dataset}: P@20 {o.precision_score:.3f}  NP@0.2 {o.norm_precision_score:.3f}  "
               f"S@0.5 {o.success_rate:.3f}  AUC {o.auc:.3f}  FPS {fps}  ({len(scored)} sequences) -> {path}")
-        print(size_summary_line(name, tracker_size_errors(score)))
+        print(size_summary_line(name, score.size))
     if run.failed:
         print(f"eval: {len(run.failed)} of {len(run.outcomes)} sequence runs failed:", file=sys.stderr)
         for o in run.failed:

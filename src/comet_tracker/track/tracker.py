@@ -790,13 +790,15 @@ class Tracker:
 
         return predict
 
-    def _size_change_pays(self, test: Any, T: CropTransform, box: np.ndarray) -> bool:
+    def _size_change_pays(self, predict: Callable[[Tensor], Any], T: CropTransform, box: np.ndarray) -> bool:
         """``size_update_margin``: whether the refined box beats the same centre at the previous size by
-        at least the margin in predicted IoU (one forward pass on the two boxes)."""
+        at least the margin in predicted IoU (one forward pass of this frame's refinement ``predict``
+        on the two boxes)."""
         keep = np.concatenate([box[:2] + box[2:] / 2.0 - self.target_sz / 2.0, self.target_sz])
-        both = torch.tensor(np.stack([T.box_to_crop(box), T.box_to_crop(keep)]), dtype=torch.float32, device=self.device)
+        both = np.stack([T.box_to_crop(box), T.box_to_crop(keep)])
+        both = torch.tensor(both, dtype=torch.float32, device=self.device)
         with torch.no_grad():
-            iou, _ = self.refinement_predictor(test)(both)
+            iou, _ = predict(both)
         new, old = (0.5 * float(v) for v in iou.reshape(-1)[:2])  # 2 IoU - 1 units -> IoU differences
         return bool(new - old >= self.config.size_update_margin) or not math.isfinite(new - old)
 
@@ -807,14 +809,15 @@ class Tracker:
         init = np.concatenate([self.pos - self.target_sz / 2.0, self.target_sz])
         init_crop = torch.tensor(T.box_to_crop(init), dtype=torch.float32, device=self.device)
         boxes = jitter_boxes(init_crop, cfg.num_init_random_boxes, cfg.box_jitter_pos, cfg.box_jitter_sz, self.gen)
-        result = refine_boxes(self.refinement_predictor(test), boxes, **refine_kwargs(cfg))
+        predict = self.refinement_predictor(test)
+        result = refine_boxes(predict, boxes, **refine_kwargs(cfg))
         if result.box is None:
             return result
         box = np.asarray(T.box_to_image(result.box.detach().cpu().double().numpy()), dtype=np.float64)
         if not np.all(np.isfinite(box)):
             return result
         self.pos = self._clamp_position(box[:2] + box[2:] / 2.0)
-        if update_scale and cfg.size_update_margin > 0.0 and not self._size_change_pays(test, T, box):
+        if update_scale and cfg.size_update_margin > 0.0 and not self._size_change_pays(predict, T, box):
             update_scale = False
         if update_scale:
             self.target_sz = safeguarded_size(self.target_sz, np.maximum(box[2:], 1e-3), result.score, cfg)
