@@ -158,8 +158,98 @@ def test_cli_eval_refuses_a_folder_of_other_settings(folder_data, tmp_path, caps
     out = tmp_path / "out"
     (out / "kcf").mkdir(parents=True)
     (out / "kcf" / "settings.json").write_text(json.dumps({"tracker": "kcf", "model": "x", "dataset": "folder"}))
+    (out / "kcf" / "a.txt").write_text("10,10,14,14\n" * FRAMES)
     assert _eval(folder_data, out, tracker="kcf") == 1
     assert "already holds results" in capsys.readouterr().err
+    # the same folder without results blocks nothing: its settings.json is simply rewritten
+    (out / "kcf" / "a.txt").unlink()
+    assert _eval(folder_data, out, tracker="kcf") == 0
+    assert json.loads((out / "kcf" / "settings.json").read_text())["model"] is None
+
+
+def test_an_invalid_flag_writes_nothing_and_blocks_nothing(folder_data, tmp_path, capsys):
+    out = tmp_path / "out"
+    for flags, msg in ((["--runs", "0"], "--runs"), (["--workers", "0"], "--workers"), (["--threads", "0"], "--threads")):
+        args = ["eval", "--dataset", "folder", "--root", str(folder_data), "--tracker", "kcf", "--output", str(out), *flags]
+        assert main(args) == 1
+        assert msg in capsys.readouterr().err
+        assert not out.exists()  # nothing written, not even the folder
+    assert _eval(folder_data, out, tracker="kcf") == 0
+
+
+def test_unwritable_output_is_one_line_before_any_model_load(folder_data, tmp_path, capsys):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    for output, msg in ((a_file, "exists and is not a folder"), (a_file / "sub", "is a file, not a folder")):
+        assert main(["eval", "--dataset", "folder", "--root", str(folder_data), "--tracker", "comet-lite0",
+                     "--output", str(output)]) == 1
+        err = capsys.readouterr().err
+        assert msg in err and "Traceback" not in err and err.count("\n") == 1
+    if os.geteuid() != 0:  # root may write anywhere
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o555)
+        try:
+            assert _eval(folder_data, ro / "out", tracker="kcf") == 1
+            assert "not writable" in capsys.readouterr().err
+        finally:
+            ro.chmod(0o755)
+
+
+def test_resume_against_another_root_with_the_same_names_is_refused(folder_data, tmp_path, capsys):
+    """Same sequence names and lengths, other ground truth and frames: never 'finished earlier'."""
+    out = tmp_path / "out"
+    assert _eval(folder_data, out, tracker="kcf") == 0
+    other = tmp_path / "other"
+    _write_sequence(other, "a", 40, 30, -2, 0, 7)
+    _write_sequence(other, "b", 50, 20, 1, 2, 8)
+    _write_sequence(other, "c", 12, 40, 3, -1, 9)
+    capsys.readouterr()
+    assert _eval(other, out, tracker="kcf") == 1
+    err = capsys.readouterr().err
+    assert "made on other data" in err and "a, b, c" in err
+    # report refuses the same way, naming the root the results were made on
+    rc = main(["report", "--results", str(out), "--dataset", "folder", "--root", str(other)])
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert "made on other data" in err and str(folder_data.resolve()) in err
+    # the right root is still accepted, by both
+    assert _eval(folder_data, out, tracker="kcf") == 0
+    assert capsys.readouterr().out.count("finished earlier, skipped") == 3
+    assert main(["report", "--results", str(out), "--dataset", "folder", "--root", str(folder_data)]) == 0
+    digests = json.loads((out / "kcf" / "settings.json").read_text())["sequence_digests"]
+    assert set(digests) == {"a", "b", "c"} and len(set(digests.values())) == 3
+    # a copy of the dataset elsewhere (moved, same content) is the same data
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(folder_data, copy)
+    assert _eval(copy, out, tracker="kcf") == 0
+
+
+@pytest.mark.parametrize("damage", ["empty_gt", "text_gt", "no_img"])
+def test_one_unreadable_sequence_never_sinks_the_others(folder_data, tmp_path, capsys, damage):
+    seq = folder_data / "b"
+    if damage == "empty_gt":
+        (seq / "groundtruth.txt").write_text("")
+    elif damage == "text_gt":
+        (seq / "groundtruth.txt").write_text("this is not\na ground truth\n")
+    else:
+        import shutil
+
+        shutil.rmtree(seq / "img")
+    out = tmp_path / "out"
+    assert _eval(folder_data, out, tracker="kcf") == 1
+    err = capsys.readouterr().err
+    assert "b cannot be read" in err and "could not be read and were not evaluated" in err
+    m = json.loads((out / "kcf" / "metrics.json").read_text())
+    assert set(m["sequences"]) == {"a", "c"} and m["failed_sequences"] == ["b"]
+    settings = json.loads((out / "kcf" / "settings.json").read_text())
+    assert list(settings["broken_sequences"]) == ["b"]
+    assert (out / "kcf" / "a.txt").is_file() and (out / "kcf" / "c.txt").is_file()
+    # report: scores the others, lists the broken one, exits non-zero
+    assert main(["report", "--results", str(out), "--dataset", "folder", "--root", str(folder_data)]) == 1
+    assert "b cannot be read" in capsys.readouterr().err
 
 
 def test_cli_eval_failed_sequence_exits_nonzero_and_keeps_others(folder_data, tmp_path, capsys):

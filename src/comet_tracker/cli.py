@@ -154,8 +154,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError, RuntimeError) as exc:
-        # Expected user errors: one clear line, no traceback. Set COMET_DEBUG=1 to see it.
+    except (ValueError, OSError, RuntimeError) as exc:
+        # Expected user errors (bad flags, data, paths, permissions): one clear line, no traceback.
+        # Set COMET_DEBUG=1 to see it.
         import os
 
         if os.environ.get("COMET_DEBUG"):

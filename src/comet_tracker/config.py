@@ -181,11 +181,9 @@ def load_config(cls: type[T], path: str | Path) -> T:
 
 def save_json(obj: Any, path: str | Path) -> None:
     """Write a config (or any JSON-able object) atomically as indented JSON."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(json.dumps(to_dict(obj), indent=2, sort_keys=False) + "\n")
-    tmp.replace(p)
+    from .files import atomic_write_text
+
+    atomic_write_text(path, json.dumps(to_dict(obj), indent=2, sort_keys=False) + "\n")
 
 
 def toml_scalar(v: Any) -> Optional[str]:

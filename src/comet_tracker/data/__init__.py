@@ -10,10 +10,10 @@ import importlib
 from pathlib import Path
 from typing import Any, Iterable, Optional
 
-from .annotations import DatasetWarning
+from .annotations import BrokenSequence, DatasetWarning, collect_broken
 from .sequence import Sequence, read_image, to_rgb
 
-__all__ = ["Sequence", "read_image", "to_rgb", "load_dataset", "DATASETS", "DatasetWarning"]
+__all__ = ["Sequence", "read_image", "to_rgb", "load_dataset", "DATASETS", "DatasetWarning", "BrokenSequence", "collect_broken"]
 
 # dataset name -> (module, default split)
 DATASETS: dict[str, tuple[str, Optional[str]]] = {

@@ -28,8 +28,11 @@ import json
 import os
 import re
 import warnings
+from contextlib import contextmanager
+from contextvars import ContextVar
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Collection, Iterable, Mapping, Optional, Sequence as Seq
+from typing import Any, Callable, Collection, Iterable, Iterator, Mapping, Optional, Sequence as Seq, TypeVar
 
 import numpy as np
 
@@ -56,6 +59,9 @@ __all__ = [
     "pad_boxes",
     "frames_in_range",
     "reject_unknown_options",
+    "BrokenSequence",
+    "read_each",
+    "collect_broken",
 ]
 
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp")
@@ -65,6 +71,51 @@ IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp")
 _FIELD_SPLIT = re.compile(r"\s*,\s*|\s+")
 _BLANK_LINE = re.compile(r"\n[ \t\r\f\v]*\n")
 _DIGITS = re.compile(r"(\d+)")
+
+
+@dataclass(frozen=True)
+class BrokenSequence:
+    """A sequence a reader found but could not read: its name and why (the reader's error message)."""
+
+    name: str
+    reason: str
+
+
+_T = TypeVar("_T")
+_BROKEN: ContextVar[Optional[list[BrokenSequence]]] = ContextVar("comet_tracker_broken_sequences", default=None)
+
+
+def read_each(names: Iterable[str], read: Callable[[str], _T]) -> list[_T]:
+    """``[read(n) for n in names]``, except inside :func:`collect_broken`: there a sequence whose
+    ``read`` raises ``ValueError`` / ``OSError`` (malformed or empty ground truth, missing frames) is
+    recorded as a :class:`BrokenSequence` and left out, so one bad sequence never sinks the others.
+
+    Every reader reads its sequences through this, so the rule holds for every dataset layout.
+    """
+    sink = _BROKEN.get()
+    out: list[_T] = []
+    for n in names:
+        if sink is None:
+            out.append(read(n))
+            continue
+        try:
+            out.append(read(n))
+        except (ValueError, OSError) as exc:
+            sink.append(BrokenSequence(str(n), str(exc)))
+    return out
+
+
+@contextmanager
+def collect_broken() -> Iterator[list[BrokenSequence]]:
+    """``with collect_broken() as broken: seqs = load_dataset(...)``: unreadable sequences land in
+    ``broken`` instead of raising (see :func:`read_each`); errors about the whole dataset (a missing
+    root, an unknown option or sequence name) still raise."""
+    sink: list[BrokenSequence] = []
+    token = _BROKEN.set(sink)
+    try:
+        yield sink
+    finally:
+        _BROKEN.reset(token)
 
 
 class DatasetWarning(UserWarning):

@@ -15,7 +15,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Iterable, Optional
 
-from .annotations import list_sequence_folders, reject_unknown_options, require_dir, select_sequences
+from .annotations import read_each, list_sequence_folders, reject_unknown_options, require_dir, select_sequences
 from .folder import read_sequence_folder
 from .sequence import Sequence
 
@@ -37,4 +37,4 @@ def load(
         base, lambda d: (d / "img").is_dir(), dataset="DTB70", gt_name="groundtruth_rect.txt"
     )
     names = select_sequences([d.name for d in folders], sequences, dataset="dtb70", root=base)
-    return [read_sequence_folder(base / n, dataset="dtb70", gt_names=_GT) for n in names]
+    return read_each(names, lambda n: read_sequence_folder(base / n, dataset="dtb70", gt_names=_GT))

@@ -56,6 +56,7 @@ import cv2
 import numpy as np
 
 from .annotations import (
+    read_each,
     align_frames_and_boxes,
     list_frames,
     list_sequence_folders,
@@ -267,4 +268,4 @@ def load(
         gt_name="groundtruth.txt",
     )
     names = select_sequences([d.name for d in candidates], sequences, dataset="folder", root=base)
-    return [read_sequence_folder(base / n, canvas=canvas) for n in names]
+    return read_each(names, lambda n: read_sequence_folder(base / n, canvas=canvas))

@@ -31,6 +31,7 @@ from typing import Any, Iterable, Optional
 import numpy as np
 
 from .annotations import (
+    read_each,
     align_frames_and_boxes,
     list_frames,
     pad_boxes,
@@ -142,4 +143,4 @@ def load(
         missing_from=f"listed sequence folders missing under {sdir}", examples=3,
     )
     names = select_sequences(present, sequences, dataset="got10k", root=sdir)
-    return [_read(sdir / n, n, split == "test") for n in names]
+    return read_each(names, lambda n: _read(sdir / n, n, split == "test"))

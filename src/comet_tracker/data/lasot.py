@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, Iterable, Optional
 
 from .annotations import (
+    read_each,
     align_frames_and_boxes,
     list_frames,
     read_boxes,
@@ -127,5 +128,5 @@ def load(
         wanted, present, sequences, dataset=f"lasot split {label!r}", missing_from=f"sequences not under {base}"
     )
     names = select_sequences(present, sequences, dataset="lasot", root=base)
-    return [_read(dirs[n], n) for n in names]
+    return read_each(names, lambda n: _read(dirs[n], n))
 

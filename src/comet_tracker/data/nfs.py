@@ -34,6 +34,7 @@ from typing import Any, Iterable, Optional
 import numpy as np
 
 from .annotations import (
+    read_each,
     align_frames_and_boxes,
     list_frames,
     read_boxes,
@@ -157,5 +158,5 @@ def load(
             f"{base}/<name>/{fps}/<name>/, or the pre-converted {base}/anno/nfs_<name>.txt + {base}/sequences/<name>/"
         )
     names = select_sequences(sorted(found), sequences, dataset="nfs", root=base, prefixes=("nfs_",))
-    return [_read_official(n, found[n][0], found[n][1], fps) for n in names]
+    return read_each(names, lambda n: _read_official(n, found[n][0], found[n][1], fps))
 

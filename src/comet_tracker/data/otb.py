@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, Iterable, Optional
 
 from .annotations import (
+    read_each,
     align_frames_and_boxes,
     frames_in_range,
     list_frames,
@@ -125,4 +126,4 @@ def load(
     targets = [(d, n, gt) for d in chosen for n, gt in _targets(d)]
     by_name = {n: (d, gt) for d, n, gt in targets}
     names = select_sequences([n for _, n, _ in targets], sequences, dataset="otb", root=base)
-    return [_read(by_name[n][0], n, by_name[n][1]) for n in names]
+    return read_each(names, lambda n: _read(by_name[n][0], n, by_name[n][1]))

@@ -6,6 +6,8 @@ for generated data, a ``loader`` callable that returns the frame.
 """
 from __future__ import annotations
 
+import hashlib
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence as Seq
@@ -142,3 +144,29 @@ class Sequence:
             loader=loader,
             num_frames=None if self.frames else len(idx),
         )
+
+    def digest(self) -> str:
+        """A short hash of what a result of this sequence is scored against and was tracked on.
+
+        It covers the name, the length, the ground truth and visibility (exact float bytes) and the
+        frames: each file's name and size (a ``stat``, not a read, so it costs milliseconds for
+        thousands of frames), or for generated / canvas frames the source crop images and crop table.
+        ``eval`` records it in ``settings.json`` so that resuming or scoring a results folder against
+        another dataset root (same sequence names and lengths, different data) is refused instead of
+        silently reusing results made on other frames.
+        """
+        h = hashlib.sha256()
+        h.update(f"{self.name}\0{len(self)}\0".encode())
+        h.update(np.ascontiguousarray(self.boxes, dtype=np.float64).tobytes())
+        h.update(np.ascontiguousarray(self.visible, dtype=bool).tobytes())
+        frames = self.frames or list(self.extra.get("crop_frames", []))
+        for f in frames:
+            try:
+                size = os.stat(f).st_size
+            except OSError:
+                size = -1
+            h.update(f"{Path(f).name}\0{size}\0".encode())
+        crops = self.extra.get("crops")
+        if crops is not None:
+            h.update(np.ascontiguousarray(crops, dtype=np.float64).tobytes())
+        return h.hexdigest()[:24]

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, Iterable, Optional
 
 from .annotations import (
+    read_each,
     align_frames_and_boxes,
     frames_in_range,
     list_frames,
@@ -107,5 +108,5 @@ def load(
         base, lambda d: _is_candidate(d, base), dataset="Small-90", gt_name="groundtruth_rect.txt"
     )
     names = select_sequences([d.name for d in folders], sequences, dataset="small90", root=base)
-    return [_read(base / n, base) for n in names]
+    return read_each(names, lambda n: _read(base / n, base))
 

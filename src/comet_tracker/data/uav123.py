@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, Iterable, Optional
 
 from .annotations import (
+    read_each,
     frames_in_range,
     list_frames,
     read_boxes,
@@ -97,15 +98,16 @@ def load(
     )
     names = select_sequences(present, sequences, dataset=key, root=droot, prefixes=("uav_",))
     listings: dict[str, list[Path]] = {}
-    out = []
-    for n in names:
+
+    def read(n: str) -> Sequence:
         folder, first, last = table[n]
         if folder not in listings:
             listings[folder] = list_frames(droot / "data_seq" / frames_sub / folder, what=f"{key} folder {folder!r}")
         gt = anno_dir / f"{n}.txt"
         frames, boxes = frames_in_range(n, listings[folder], first, last, read_boxes(gt), gt_path=gt)
         attributes = read_optional_attribute_flags([anno_dir / "att" / f"{n}.txt"], ATTRIBUTES)
-        out.append(Sequence(name=n, frames=frames, boxes=boxes, dataset=key, attributes=attributes,
-                            extra={"fps": fps, "folder": folder, "frame_range": (first, last),
-                                   "groundtruth_file": gt}))
+        return Sequence(name=n, frames=frames, boxes=boxes, dataset=key, attributes=attributes,
+                        extra={"fps": fps, "folder": folder, "frame_range": (first, last), "groundtruth_file": gt})
+
+    out = read_each(names, read)
     return out

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, Iterable, Optional
 
 from .annotations import (
+    read_each,
     align_frames_and_boxes,
     list_frames,
     read_boxes,
@@ -88,4 +89,4 @@ def load(
     dirs = sorted(d.name for d in frames_root.iterdir() if d.is_dir() and _is_seq(d))
     names = select_sequences(dirs, sequences, dataset="uavdt", root=frames_root)
     anno_dirs = _anno_dirs(base, frames_root)
-    return [_read(frames_root / n, anno_dirs) for n in names]
+    return read_each(names, lambda n: _read(frames_root / n, anno_dirs))

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any, Iterable, Optional
 
 from .annotations import (
+    read_each,
     align_frames_and_boxes,
     list_frames,
     pad_boxes,
@@ -97,4 +98,4 @@ def load(
     if not where:
         raise FileNotFoundError(f"VisDrone-SOT {split}: no sequence folders in {', '.join(str(d / 'sequences') for d in _split_dirs(base, split))}")
     names = select_sequences(sorted(where), sequences, dataset="visdrone", root=base)
-    return [_read(where[n], n) for n in names]
+    return read_each(names, lambda n: _read(where[n], n))

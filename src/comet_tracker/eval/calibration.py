@@ -63,7 +63,6 @@ from typing import TYPE_CHECKING, Any, Callable, Iterable, Literal, Mapping, Opt
 
 import numpy as np
 import torch
-from torch import Tensor
 
 from ..geometry import CropTransform, box_iou, center_location_error, generate_proposals, sample_crop
 

@@ -20,7 +20,6 @@ All four are deterministic: repeated runs give identical results, so the evaluat
 """
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 from typing import Any, Callable, Optional
 
@@ -28,6 +27,7 @@ import cv2
 import numpy as np
 
 from ..data.sequence import to_rgb
+from ..files import sha256_file
 from ..geometry import as_box
 from .results import TrackOutput
 
@@ -63,14 +63,6 @@ def _model_paths(name: str, peer_models: Optional[str | Path]) -> dict[str, Path
             raise FileNotFoundError(f"tracker {name!r}: expected its ONNX model at {p}")
         paths[key] = p
     return paths
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _factory(name: str, models: dict[str, Path]) -> Callable[[], Any]:
@@ -128,7 +120,7 @@ class OpenCVTracker:
         return {
             "tracker": self.name,
             "opencv": cv2.__version__,
-            "models": {k: {"path": str(p), "sha256": _sha256(p)} for k, p in self.model_paths.items()},
+            "models": {k: {"path": str(p), "sha256": sha256_file(p)} for k, p in self.model_paths.items()},
         }
 
     @staticmethod

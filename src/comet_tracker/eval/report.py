@@ -52,6 +52,7 @@ from typing import Any, Iterable, Mapping, Optional, Sequence as Seq
 
 import numpy as np
 
+from ..data.annotations import BrokenSequence
 from ..data.sequence import Sequence
 from .metrics import (
     ABSENT_RULES,
@@ -72,6 +73,7 @@ from .metrics import (
     size_errors,
     target_size,
 )
+from .identity import check_identity
 from .plots import plot_all
 from .results import (
     ResultFileWarning,
@@ -557,8 +559,13 @@ def build_report(
     trackers: Optional[Seq[str]] = None,
     output: Optional[str | Path] = None,
     absent: str = "exclude",
+    root: Optional[str | Path] = None,
 ) -> dict[str, Any]:
-    """Score every tracker, write metrics, tables and plots; returns ``{"scores", "files", "tables"}``."""
+    """Score every tracker, write metrics, tables and plots; returns ``{"scores", "files", "tables"}``.
+
+    A tracker folder whose ``settings.json`` (written by ``eval``) records other data for any of
+    ``sequences`` is refused with a ``ValueError`` (``eval/identity.py``) before anything is written.
+    """
     res = Path(results)
     if not res.is_dir():
         raise FileNotFoundError(f"--results: folder not found: {res}")
@@ -569,6 +576,7 @@ def build_report(
     for n in names:
         if not (res / n).is_dir():
             raise FileNotFoundError(f"tracker {n!r}: results folder not found: {res / n}")
+        check_identity(res / n, sequences, root if root is not None else "this dataset", "--root")
     scores = [score_tracker(res / n, sequences, tracker=n, dataset=dataset, absent=absent) for n in names]
     written: list[Path] = []
     for s in scores:
@@ -593,21 +601,36 @@ def dataset_options(items: Optional[Seq[str]]) -> dict[str, Any]:
 
 
 def load_sequences(
-    dataset: str, root: Path, names: Optional[Seq[str]], options: Optional[Mapping[str, Any]] = None
+    dataset: str, root: Path, names: Optional[Seq[str]], options: Optional[Mapping[str, Any]] = None,
+    broken: Optional[list[BrokenSequence]] = None,
 ) -> list[Sequence]:
-    """The sequences ``eval`` and ``report`` score: ``load_dataset`` plus errors that name the flag."""
-    from ..data import load_dataset
+    """The sequences ``eval`` and ``report`` score: ``load_dataset`` plus errors that name the flag.
+
+    With a ``broken`` list, sequences that cannot be read (empty or malformed ground truth, no
+    frames) are appended to it and left out instead of failing the whole dataset; when none at all
+    can be read that is still an error, listing why.
+    """
+    from ..data import collect_broken, load_dataset
 
     if not Path(root).is_dir():
         raise FileNotFoundError(f"--root: dataset root not found: {root}")
+    sink: list[BrokenSequence] = []
     try:
-        seqs = load_dataset(dataset, root, sequences=names, **dict(options or {}))
+        if broken is None:
+            seqs = load_dataset(dataset, root, sequences=names, **dict(options or {}))
+        else:
+            with collect_broken() as sink:
+                seqs = load_dataset(dataset, root, sequences=names, **dict(options or {}))
+            broken.extend(sink)
     except TypeError as exc:  # an option the reader does not take
         raise ValueError(f"--dataset-option: {dataset} does not take {sorted(options or {})}: {exc}") from None
     if not seqs:
+        if sink:
+            why = "; ".join(f"{b.name}: {b.reason}" for b in sink[:5])
+            raise ValueError(f"--root {root}: none of the {len(sink)} {dataset} sequences can be read ({why})")
         raise FileNotFoundError(f"--root {root}: no {dataset} sequences found")
     if names:
-        missing = sorted(set(names) - {s.name for s in seqs})
+        missing = sorted(set(names) - {s.name for s in seqs} - {b.name for b in sink})
         if missing:
             raise ValueError(f"--sequences: not in {dataset} at {root}: {', '.join(missing)}")
     return seqs
@@ -618,16 +641,25 @@ def _show_warning(message: Any, category: Any, filename: str, lineno: int, file:
 
 
 def cli_main(args: argparse.Namespace) -> int:
-    """``comet-tracker report``: score existing result files and write metrics, tables and plots."""
+    """``comet-tracker report``: score existing result files and write metrics, tables and plots.
+
+    Sequences that cannot be read are listed and left out, and make the exit code 1.
+    """
     absent = getattr(args, "absent", None) or "exclude"
+    from ..files import check_output_dir
+
+    check_output_dir(args.output if args.output is not None else args.results, "--output")
+    broken: list[BrokenSequence] = []
     sequences = load_sequences(args.dataset, Path(args.root), getattr(args, "sequences", None),
-                               dataset_options(getattr(args, "dataset_options", None)))
+                               dataset_options(getattr(args, "dataset_options", None)), broken=broken)
+    for b in broken:
+        print(f"report: sequence {b.name} cannot be read and is left out: {b.reason}", file=sys.stderr)
     with warnings.catch_warnings():
         warnings.simplefilter("always", ResultFileWarning)
         warnings.showwarning = _show_warning
         rep = build_report(
             args.results, sequences, dataset=args.dataset, trackers=args.trackers, output=args.output,
-            absent=absent,
+            absent=absent, root=Path(args.root),
         )
     out = Path(args.output) if args.output is not None else Path(args.results)
     md = rep["tables"]["report.md"]
@@ -636,4 +668,8 @@ def cli_main(args: argparse.Namespace) -> int:
     print("\nBox size (natural-log ratios to the GT, factor in brackets; area bias < 0: boxes too small):")
     print(_size_table(rep["scores"]).strip())
     print(f"report: {out / 'report.md'} (tables, CSV and plots in {out})", file=sys.stderr)
+    if broken:
+        print(f"report: {len(broken)} sequence(s) could not be read and are not in the tables: "
+              + ", ".join(b.name for b in broken), file=sys.stderr)
+        return 1
     return 0

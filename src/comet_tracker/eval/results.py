@@ -25,15 +25,15 @@ got10k commas, many OTB-era MATLAB trackers spaces).
 """
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, NamedTuple, Optional
 
 import numpy as np
+
+from ..files import atomic_write_text
 
 __all__ = [
     "TrackOutput",
@@ -79,26 +79,6 @@ _SPLIT = re.compile(r"[,;\s]+")
 # --------------------------------------------------------------------------------------------------
 # writing
 # --------------------------------------------------------------------------------------------------
-def atomic_write_text(path: str | Path, text: str) -> Path:
-    """Write ``text`` to ``path`` through a temporary file in the same folder and an atomic rename."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=str(p.parent))
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    return p
-
-
 def format_boxes(boxes: np.ndarray) -> str:
     """``x,y,w,h`` rows with two decimals (float results; pytracking's integer files cost precision)."""
     b = np.asarray(boxes, dtype=np.float64)

@@ -47,10 +47,13 @@ import numpy as np
 
 from .. import __version__
 from ..config import parse_overrides
+from ..data.annotations import BrokenSequence
 from ..data.sequence import Sequence
+from ..files import check_output_dir
 from .metrics import SizeErrors, curves_from_errors, frame_errors
+from .identity import check_identity, read_settings, sequence_digests
 from .peers import PEER_TRACKERS, create_peer
-from .results import atomic_write_text, count_rows, run_paths, write_boxes, write_times
+from .results import atomic_write_text, count_rows, find_results, run_paths, write_boxes, write_times
 
 __all__ = [
     "TrackerSpec",
@@ -434,12 +437,7 @@ def evaluate(
     ``factory()`` returns a fresh tracker; with ``workers > 1`` it and the sequences must be picklable
     (they are sent to spawned processes). Finished results are skipped. Returns one outcome per task.
     """
-    if runs < 1:
-        raise ValueError(f"--runs: expected at least 1, got {runs}")
-    if workers < 1:
-        raise ValueError(f"--workers: expected at least 1, got {workers}")
-    if threads is not None and threads < 1:
-        raise ValueError(f"--threads: expected at least 1, got {threads}")
+    validate_counts(runs, workers, threads)
     if deterministic is None:
         deterministic = bool(getattr(factory, "deterministic", False))
     if deterministic and runs > 1:
@@ -542,13 +540,18 @@ def _versions() -> dict[str, str]:
 _SETTINGS_KEYS = ("tracker", "model", "dataset", "dataset_options", "runs", "overrides")
 
 
-def _check_settings(folder: Path, settings: dict[str, Any]) -> None:
-    path = folder / "settings.json"
-    if not path.is_file():
-        return
-    try:
-        old = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
+def _holds_results(folder: Path, sequences: Seq[Sequence]) -> bool:
+    return any(find_results(folder, s.name) for s in sequences)
+
+
+def _check_settings(folder: Path, settings: dict[str, Any], sequences: Seq[Sequence], root: Path) -> None:
+    """Refuse to resume into ``folder`` when its results were made with other settings or other data.
+
+    A folder without results of these sequences is never refused (a run that failed before tracking
+    anything must not block the next one); its ``settings.json`` is simply rewritten.
+    """
+    old = read_settings(folder)
+    if old is None or not _holds_results(folder, sequences):
         return
     diff = [k for k in _SETTINGS_KEYS if k in old and old[k] != settings[k]]
     if diff:
@@ -557,13 +560,29 @@ def _check_settings(folder: Path, settings: dict[str, Any]) -> None:
             f"--output: {folder} already holds results made with {what}; "
             "finished sequences would be reused, so use another --output or remove that folder"
         )
+    check_identity(folder, sequences, root, "--root")
+
+
+def validate_counts(runs: Any, workers: Any, threads: Any) -> None:
+    """``ValueError`` naming the flag for a ``--runs`` / ``--workers`` below 1 or a ``--threads`` below 1."""
+    for flag, value, optional in (("--runs", runs, False), ("--workers", workers, False), ("--threads", threads, True)):
+        if value is None and optional:
+            continue
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{flag}: expected an integer of at least 1, got {value!r}")
 
 
 def cli_main(args: argparse.Namespace) -> int:
-    """``comet-tracker eval``: run, save, score and plot (exit 1 when any sequence failed)."""
+    """``comet-tracker eval``: run, save, score and plot (exit 1 when any sequence failed).
+
+    Every flag is checked, the dataset read and the output folder checked before anything is
+    written; sequences that cannot be read are reported and left out, and make the exit code 1.
+    """
     from .report import dataset_options, load_sequences, score_tracker, write_tracker_outputs
 
     absent = getattr(args, "absent", None) or "exclude"
+    validate_counts(args.runs, args.workers, args.threads)
+    check_output_dir(args.output)
     root = Path(args.root)
     if not root.is_dir():
         raise FileNotFoundError(f"--root: dataset root not found: {root}")
@@ -575,7 +594,10 @@ def cli_main(args: argparse.Namespace) -> int:
             raise ValueError(f"--set: TrackerConfig overrides apply to COMET-family trackers, not to {spec.name!r}")
         spec = dataclasses.replace(spec, overrides=tuple(overrides))
     options = dataset_options(getattr(args, "dataset_options", None))
-    sequences = load_sequences(args.dataset, root, args.sequences, options)
+    broken: list[BrokenSequence] = []
+    sequences = load_sequences(args.dataset, root, args.sequences, options, broken=broken)
+    for b in broken:
+        print(f"eval: sequence {b.name} cannot be read and is left out: {b.reason}", file=sys.stderr, flush=True)
     runs = 1 if spec.deterministic else int(args.runs)
     threads = args.threads or _default_threads(args.workers)
     folder = Path(args.output) / name
@@ -587,6 +609,8 @@ def cli_main(args: argparse.Namespace) -> int:
         "runs": runs,
         "root": str(root.resolve()),
         "sequences": [s.name for s in sequences],
+        "sequence_digests": sequence_digests(sequences),
+        "broken_sequences": {b.name: b.reason for b in broken},
         "deterministic": spec.deterministic,
         "requested_runs": int(args.runs),
         "seeds": None if spec.deterministic else list(range(runs)),
@@ -600,8 +624,14 @@ def cli_main(args: argparse.Namespace) -> int:
         "command": ["comet-tracker", *sys.argv[1:]],
         "started": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }
-    folder.mkdir(parents=True, exist_ok=True)
-    _check_settings(folder, settings)
+    _check_settings(folder, settings, sequences, root)
+    old = read_settings(folder)
+    if old and isinstance(old.get("sequence_digests"), dict):  # keep the digests of earlier subsets
+        settings["sequence_digests"] = {**old["sequence_digests"], **settings["sequence_digests"]}
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"--output: cannot create {folder}: {exc.strerror or exc}") from None
     # Build one tracker now: a bad name, checkpoint or ONNX folder fails once, here, instead of once per
     # sequence, and its resolved configuration is saved before any sequence runs.
     try:
@@ -625,20 +655,25 @@ def cli_main(args: argparse.Namespace) -> int:
     scored = [s for s in sequences if s.name in done]
     if scored:
         score = score_tracker(folder, scored, tracker=name, dataset=args.dataset, absent=absent)
-        if run.failed:
-            score.extra["failed_sequences"] = sorted({o.sequence for o in run.failed})
+        if run.failed or broken:
+            score.extra["failed_sequences"] = sorted({o.sequence for o in run.failed} | {b.name for b in broken})
         path = write_tracker_outputs(score, folder)
         o = score.overall
         fps = "-" if score.fps is None else f"{score.fps:.1f}"
         print(f"{name} on {args.dataset}: P@20 {o.precision_score:.3f}  NP@0.2 {o.norm_precision_score:.3f}  "
               f"S@0.5 {o.success_rate:.3f}  AUC {o.auc:.3f}  FPS {fps}  ({len(scored)} sequences) -> {path}")
         print(size_summary_line(name, score.size))
-    if run.failed:
-        print(f"eval: {len(run.failed)} of {len(run.outcomes)} sequence runs failed:", file=sys.stderr)
+    if run.failed or broken:
+        if run.failed:
+            print(f"eval: {len(run.failed)} of {len(run.outcomes)} sequence runs failed:", file=sys.stderr)
         for o in run.failed:
             print(f"  {o.sequence} run {o.run}: {o.error}", file=sys.stderr)
             if os.environ.get("COMET_DEBUG") and o.detail:
                 print(o.detail, file=sys.stderr)
+        if broken:
+            print(f"eval: {len(broken)} sequence(s) could not be read and were not evaluated:", file=sys.stderr)
+            for b in broken:
+                print(f"  {b.name}: {b.reason}", file=sys.stderr)
         if scored:
             print("  metrics.json covers only the finished sequences", file=sys.stderr)
         return 1

@@ -38,6 +38,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from ..files import atomic_write_bytes
 from .backbones import FrozenBackbone, check_images
 
 __all__ = [
@@ -153,10 +154,7 @@ def cached_export(cache_dir: Path | None, tag: str, export) -> bytes:
     data = export()
     if path is not None:
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(f".tmp{os.getpid()}.{threading.get_ident()}")
-            tmp.write_bytes(data)
-            os.replace(tmp, path)
+            atomic_write_bytes(path, data, fsync=False)
         except OSError as e:  # a read-only home is no reason to fail
             log.debug("cannot cache ONNX export at %s: %s", path, e)
     return data

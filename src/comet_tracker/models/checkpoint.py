@@ -31,6 +31,7 @@ from torch import Tensor
 
 from .. import __version__
 from ..config import ConfigError, from_dict, to_dict
+from ..files import atomic_write_bytes, sha256_file
 from .comet_net import CometNet, NetworkConfig
 
 __all__ = ["save_head", "load_head", "read_card", "file_sha256", "weights_sha256", "FORMAT", "FORMAT_VERSION"]
@@ -45,15 +46,11 @@ _RESERVED = ("format", "format_version", "variant", "backbone", "network", "weig
 
 
 def file_sha256(path: PathLike) -> str:
-    """Hex SHA-256 of a file's bytes (streamed)."""
+    """Hex SHA-256 of a file's bytes (streamed); ``FileNotFoundError`` names a missing checkpoint."""
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"checkpoint file not found: {p}")
-    h = hashlib.sha256()
-    with p.open("rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+    return sha256_file(p)
 
 
 def weights_sha256(state: Mapping[str, Tensor]) -> str:
@@ -68,18 +65,6 @@ def weights_sha256(state: Mapping[str, Tensor]) -> str:
     return h.hexdigest()
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with tmp.open("wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def sidecar_path(path: PathLike) -> Path:
@@ -121,10 +106,10 @@ def save_head(net: CometNet, path: PathLike, card: Mapping[str, Any] | None = No
         card_json = json.dumps(to_dict(full), sort_keys=False)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"card: not JSON-serialisable ({exc})") from None
-    _atomic_write(p, st_save(state, metadata={_CARD_KEY: card_json}))
+    atomic_write_bytes(p, st_save(state, metadata={_CARD_KEY: card_json}))
     digest = file_sha256(p)
     human = dict(json.loads(card_json), file=p.name, file_sha256=digest)
-    _atomic_write(sidecar_path(p), (json.dumps(human, indent=2) + "\n").encode())
+    atomic_write_bytes(sidecar_path(p), (json.dumps(human, indent=2) + "\n").encode())
     return digest
 
 

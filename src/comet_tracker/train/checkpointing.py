@@ -28,6 +28,8 @@ from typing import Any, Callable, Mapping, Optional
 
 import torch
 
+from ..files import atomic_write_text, fsync_dir
+
 from .. import __version__
 
 __all__ = [
@@ -73,28 +75,6 @@ def code_version() -> dict[str, Any]:
 
 def checkpoint_name(step: int) -> str:
     return f"step_{int(step):08d}"
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(str(path), os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with tmp.open("w") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 def _is_complete(folder: Path) -> bool:
@@ -160,7 +140,7 @@ def save_checkpoint(
         torch.save(dict(state), fh)
         fh.flush()
         os.fsync(fh.fileno())
-    _fsync_dir(tmp)
+    fsync_dir(tmp)
     if before_rename is not None:
         before_rename(tmp)
     if final.exists():
@@ -170,8 +150,8 @@ def save_checkpoint(
         os.replace(final, stale)
         shutil.rmtree(stale, ignore_errors=True)
     os.replace(tmp, final)
-    _fsync_dir(root)
-    _atomic_text(root / LATEST_FILE, name + "\n")
+    fsync_dir(root)
+    atomic_write_text(root / LATEST_FILE, name + "\n")
     _prune(root, keep_last, keep)
     return final
 

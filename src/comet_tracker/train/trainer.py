@@ -52,6 +52,7 @@ import torch
 from torch import Tensor, nn
 
 from ..config import ConfigError, save_json, to_dict
+from ..files import atomic_open
 from .checkpointing import (
     HEAD_FILE,
     checkpoint_name,
@@ -389,12 +390,10 @@ class CsvLog:
         keep = [r for r in rows if r.get("step") not in (None, "") and int(r["step"]) <= step]
         # A validation row at the checkpoint's own step was logged after the checkpoint was taken
         # only if the run died in between; keeping it is harmless, so ties stay.
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        with tmp.open("w", newline="") as fh:
+        with atomic_open(self.path, "w") as fh:
             w = csv.DictWriter(fh, fieldnames=self.columns, extrasaction="ignore")
             w.writeheader()
             w.writerows(keep)
-        os.replace(tmp, self.path)
 
     def write(self, row: Mapping[str, Any]) -> None:
         new = not self.path.is_file()
