@@ -52,6 +52,7 @@ def add_track(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1, ...)")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--force", action="store_true", help="replace the results of an earlier run in --output")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=_TRACKER_SET_HELP)
     p.set_defaults(func=_dispatch("comet_tracker.track.app"))
 

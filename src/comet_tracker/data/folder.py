@@ -168,7 +168,8 @@ def _as_flag(value: Any, option: str) -> bool:
     raise ValueError(f"folder: option {option!r} expects true or false, got {value!r}")
 
 
-def _find_gt(seq_dir: Path, gt_names: Seq[str]) -> Optional[Path]:
+def find_groundtruth(seq_dir: Path, gt_names: Seq[str] = GT_NAMES) -> Optional[Path]:
+    """The first of ``gt_names`` that exists in ``seq_dir``, or None."""
     for g in gt_names:
         p = seq_dir / g
         if p.is_file():
@@ -179,7 +180,7 @@ def _find_gt(seq_dir: Path, gt_names: Seq[str]) -> Optional[Path]:
 def is_sequence_folder(path: str | Path, gt_names: Seq[str] = GT_NAMES, img_dir: str = "img") -> bool:
     """True when ``path`` has an ``img/`` folder and a ground-truth file."""
     p = Path(path)
-    return (p / img_dir).is_dir() and _find_gt(p, gt_names) is not None
+    return (p / img_dir).is_dir() and find_groundtruth(p, gt_names) is not None
 
 
 def read_sequence_folder(
@@ -201,7 +202,7 @@ def read_sequence_folder(
     """
     seq_dir = require_dir(path, f"{dataset} sequence")
     seq_name = name or seq_dir.name
-    gt = _find_gt(seq_dir, gt_names)
+    gt = find_groundtruth(seq_dir, gt_names)
     if gt is None:
         raise FileNotFoundError(
             f"{dataset} sequence {seq_name!r}: expected ground truth {' or '.join(str(seq_dir / g) for g in gt_names)}"
@@ -263,7 +264,7 @@ def load(
         return [read_sequence_folder(base, canvas=canvas)]
     candidates = list_sequence_folders(
         base,
-        lambda d: not d.name.startswith(".") and ((d / "img").is_dir() or _find_gt(d, GT_NAMES) is not None),
+        lambda d: not d.name.startswith(".") and ((d / "img").is_dir() or find_groundtruth(d, GT_NAMES) is not None),
         dataset="folder dataset",
         gt_name="groundtruth.txt",
     )

@@ -10,13 +10,18 @@
 * a **video file** (anything OpenCV's FFmpeg backend decodes: mp4, avi, mkv, ...).
 
 Every source yields RGB ``uint8`` HxWx3 frames, knows its frame rate (``fps``, 30 when unknown) and,
-when it can, its length. :class:`VideoWriter` writes an mp4 (``mp4v``) from RGB frames.
+when it can, its length. :class:`VideoWriter` writes an mp4 (``mp4v``) from RGB frames;
+:class:`BackgroundVideoWriter` does the same from a child process, so that the mp4 is finished (and
+playable) even when the tracking process is killed.
 """
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
+import signal
+import time
 from pathlib import Path
-from typing import Iterator, Optional, Sequence as Seq
+from typing import Any, Iterator, Optional, Sequence as Seq
 
 import cv2
 import numpy as np
@@ -31,6 +36,8 @@ __all__ = [
     "SequenceFolderSource",
     "WebcamSource",
     "VideoWriter",
+    "BackgroundVideoWriter",
+    "writing_marker",
     "open_source",
     "DEFAULT_FPS",
 ]
@@ -139,16 +146,32 @@ class ImageFolderSource(FrameSource):
 
 
 class SequenceFolderSource(ImageFolderSource):
-    """A sequence folder (``img/`` + ground truth): frames plus the first ground-truth row as init box."""
+    """A sequence folder (``img/`` + ground truth): every frame in ``img/``, plus the first
+    ground-truth row as the default init box.
+
+    Tracking needs only that first row, so every image is tracked however many ground-truth rows
+    there are (an evaluation would cut the sequence to its annotated part instead).
+    ``groundtruth`` holds the rows as read (NaN rows where a row is blank or marks an absent target).
+    """
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
-        from .folder import read_sequence_folder
+        from .annotations import read_boxes
+        from .folder import GT_NAMES, find_groundtruth
 
-        seq = read_sequence_folder(path)
-        super().__init__(Path(path), frames=seq.frames, fps=float(seq.extra.get("fps", DEFAULT_FPS)))
-        self.name = seq.name
-        self.groundtruth = seq.boxes
-        first = seq.boxes[0]
+        p = Path(path)
+        gt = find_groundtruth(p, GT_NAMES)
+        if gt is None:
+            raise FileNotFoundError(f"sequence folder {p}: expected ground truth {' or '.join(GT_NAMES)}")
+        super().__init__(p / "img")
+        self.name = p.name
+        self.groundtruth_file = gt
+        self.groundtruth_error: Optional[str] = None  # why the ground truth gives no init box
+        try:
+            self.groundtruth = read_boxes(gt)
+        except ValueError as exc:  # an --init box may still start the tracker
+            self.groundtruth_error = str(exc)
+            return
+        first = self.groundtruth[0]
         valid = bool(np.isfinite(first).all() and first[2] > 0 and first[3] > 0)
         self.init_box = first.copy() if valid else None
 
@@ -204,6 +227,126 @@ class VideoWriter:
         self._writer.release()
 
     def __enter__(self) -> "VideoWriter":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def writing_marker(path: str | os.PathLike[str]) -> Path:
+    """``.<name>.writing`` beside a video that a :class:`BackgroundVideoWriter` is still finishing."""
+    p = Path(path)
+    return p.with_name(f".{p.name}.writing")
+
+
+def _background_writer_main(conn: Any, path: str, fps: float, frame_size: tuple[int, int]) -> None:
+    """Child process: frames (RGB bytes) from ``conn`` into an mp4 until an empty message or EOF.
+
+    It leaves the parent's process group (``setsid``) and ignores SIGINT, so a Ctrl-C or a kill of
+    the parent's group does not stop it half-way; at EOF (the parent closed, crashed or was killed)
+    it finishes the file, which makes every frame it received playable, then removes the marker.
+    """
+    try:
+        os.setsid()
+    except (AttributeError, OSError):  # not POSIX, or already a group leader
+        pass
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    marker = writing_marker(path)
+    try:
+        writer = VideoWriter(path, fps, frame_size)
+    except Exception as exc:  # noqa: BLE001 - reported to the parent, which raises it
+        conn.send(f"{type(exc).__name__}: {exc}")
+        marker.unlink(missing_ok=True)
+        return
+    conn.send("")
+    w, h = writer.frame_size
+    try:
+        while True:
+            try:
+                data = conn.recv_bytes()
+            except (EOFError, OSError):
+                break
+            if not data:
+                break
+            frame = np.frombuffer(data, dtype=np.uint8).reshape(h, w, 3)
+            writer.write(frame)
+    finally:
+        writer.close()
+        marker.unlink(missing_ok=True)
+        try:
+            conn.send("closed")
+        except (BrokenPipeError, OSError):
+            pass
+
+
+class BackgroundVideoWriter:
+    """:class:`VideoWriter` in a child process: the mp4 survives a kill of the tracking process.
+
+    An mp4 is playable only once its index is written at the end, and a SIGKILL'ed process writes
+    nothing more. Here the encoder runs in a spawned child that finishes the file when the pipe
+    closes, however the parent ended; until then ``writing_marker(path)`` exists. Encoding also runs
+    beside tracking instead of inside each frame's time. ``write`` blocks only when the child falls
+    a pipe buffer behind, so memory stays bounded.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], fps: float, frame_size: tuple[int, int],
+                 start_timeout: float = 60.0) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.frame_size = (int(frame_size[0]), int(frame_size[1]))
+        marker = writing_marker(self.path)
+        marker.write_text(f"{os.getpid()}\n")
+        ctx = mp.get_context("spawn")
+        self._conn, child = ctx.Pipe(duplex=True)
+        self._proc = ctx.Process(target=_background_writer_main, args=(child, str(self.path), float(fps), self.frame_size),
+                                 name="comet-tracker-video", daemon=False)
+        self._proc.start()
+        child.close()
+        if not self._conn.poll(start_timeout):
+            self._proc.terminate()
+            marker.unlink(missing_ok=True)
+            raise RuntimeError(f"{self.path}: the video writer process did not start within {start_timeout:.0f} s")
+        try:
+            error = self._conn.recv()
+        except EOFError:
+            error = f"the video writer process exited (code {self._proc.exitcode})"
+        if error:
+            self._proc.join()
+            marker.unlink(missing_ok=True)
+            raise RuntimeError(error)
+        self._closed = False
+
+    def write(self, frame: np.ndarray) -> None:
+        """Send one RGB uint8 frame of the writer's size to the encoder."""
+        if self._closed:
+            raise RuntimeError(f"{self.path}: write() after close()")
+        rgb = to_rgb(frame, "frame")
+        if (rgb.shape[1], rgb.shape[0]) != self.frame_size:
+            raise ValueError(
+                f"frame: size {rgb.shape[1]}x{rgb.shape[0]} differs from the video's {self.frame_size[0]}x{self.frame_size[1]}"
+            )
+        try:
+            self._conn.send_bytes(memoryview(np.ascontiguousarray(rgb)).cast("B"))
+        except (BrokenPipeError, OSError) as exc:
+            raise RuntimeError(f"{self.path}: the video writer process is gone (exit code {self._proc.exitcode})") from exc
+
+    def close(self, timeout: float = 120.0) -> None:
+        """Finish the file and wait for the encoder (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._conn.send_bytes(b"")
+        except (BrokenPipeError, OSError):
+            pass
+        deadline = time.monotonic() + timeout
+        while self._proc.is_alive() and time.monotonic() < deadline:
+            self._proc.join(0.2)
+        self._conn.close()
+        if self._proc.is_alive():
+            raise RuntimeError(f"{self.path}: the video writer did not finish within {timeout:.0f} s")
+
+    def __enter__(self) -> "BackgroundVideoWriter":
         return self
 
     def __exit__(self, *exc: object) -> None:

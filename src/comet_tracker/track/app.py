@@ -1,20 +1,26 @@
 """``comet-tracker track SOURCE``: track one object through a video, folder or webcam.
 
 Writes ``OUTPUT/boxes.txt`` with one ``x,y,w,h,score,state`` row per frame (``%.2f``; row 0 is the
-init box with score 1.00) and, with ``--video``, ``OUTPUT/<name>.mp4`` with the box, score and state
-drawn on every frame. The init box comes from ``--init``, else from a sequence folder's first
+init box, clamped to the frame like every other row, with score 1.00), ``OUTPUT/run.json`` (model,
+card, resolved tracker settings, version, source, init box, start/end time, frames and how the run
+ended: ``running``, ``complete``, ``interrupted`` or ``failed``) and, with ``--video``,
+``OUTPUT/<name>.mp4`` with the box, score and state drawn on every frame. A folder that already holds
+results is refused unless ``--force``. Rows reach the disk as they are made and the mp4 is finished
+by a child process, so a killed run keeps every row and a playable video up to its last frame. The init box comes from ``--init``, else from a sequence folder's first
 ground-truth row, else from an interactive OpenCV ROI picker when a display and a GUI-enabled
 OpenCV are available.
 """
 from __future__ import annotations
 
 import argparse
+import datetime as _dt
+import json
 import math
 import os
 import sys
 import time
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional
 
 import cv2
 import numpy as np
@@ -93,52 +99,146 @@ def draw_annotation(frame: np.ndarray, box: np.ndarray, score: float, state: str
     return out
 
 
+RUN_FILE = "run.json"
+
+
+def _existing_results(out_dir: Path, video_name: Optional[str]) -> list[Path]:
+    names = ["boxes.txt", RUN_FILE] + ([video_name] if video_name else [])
+    return [out_dir / n for n in names if (out_dir / n).exists()]
+
+
+def _describe_run(out_dir: Path) -> str:
+    try:
+        old = json.loads((out_dir / RUN_FILE).read_text(encoding="utf-8"))
+        return f" (written by model {old.get('model')!r}, {old.get('status')}, {old.get('started')})"
+    except (OSError, ValueError, AttributeError):
+        return ""
+
+
+def _init_from_source(source: Any) -> Optional[np.ndarray]:
+    """The source's default init box; a clear error when a sequence folder's first row is unusable."""
+    if source.init_box is not None:
+        return source.init_box
+    error = getattr(source, "groundtruth_error", None)
+    if error:
+        raise ValueError(f"source {source.name!r}: its ground truth gives no init box ({error}); "
+                         "pass the first-frame box with --init X,Y,W,H")
+    gt = getattr(source, "groundtruth", None)
+    if gt is not None and len(gt):
+        row = ",".join(f"{v:g}" for v in np.asarray(gt[0], dtype=np.float64))
+        raise ValueError(
+            f"source {source.name!r}: row 1 of its ground truth ({getattr(source, 'groundtruth_file', 'groundtruth.txt')}) "
+            f"is {row}, not a box with finite x,y and positive w,h, so it cannot start the tracker; "
+            "pass the first-frame box with --init X,Y,W,H"
+        )
+    return None
+
+
+def _check_init(init: np.ndarray, frame: np.ndarray, flag: str) -> np.ndarray:
+    """``init`` checked against the first frame before any model is loaded (the tracker checks again)."""
+    from .tracker import init_box_in_image
+
+    H, W = frame.shape[:2]
+    if init[0] >= W or init[1] >= H or init[0] + init[2] <= 0 or init[1] + init[3] <= 0:
+        raise ValueError(f"{flag}: {init.tolist()} lies entirely outside the {W}x{H} first frame")
+    try:
+        return init_box_in_image(init, W, H)
+    except ValueError as exc:
+        raise ValueError(f"{flag}: {exc}") from None
+
+
 def cli_main(args: argparse.Namespace) -> int:
-    """Run ``comet-tracker track`` with parsed ``args`` (flags declared in ``comet_tracker.cli``)."""
+    """Run ``comet-tracker track`` with parsed ``args`` (flags declared in ``comet_tracker.cli``).
+
+    Everything is checked before any output is touched: the flags, the output folder (refused when
+    it holds results of an earlier run, unless ``--force``), the source, the init box against the
+    first frame, the model and the tracker's initialisation. Then ``boxes.txt`` gets one row per
+    frame as it is made (line-buffered: a killed run keeps every row it wrote), the video is encoded
+    by a child process that finishes the mp4 even if this one is killed, and ``run.json`` records
+    the model, its card, the resolved tracker settings, the version and how the run ended.
+    """
     import torch
 
-    from ..config import parse_overrides
-    from ..data.video import VideoWriter, open_source
-    from .tracker import load_tracker
+    from .. import __version__
+    from ..config import parse_overrides, to_dict
+    from ..data.video import BackgroundVideoWriter, open_source
+    from ..files import atomic_write_text, check_output_dir
+    from .tracker import check_overrides, clamp_to_image, load_tracker
 
     max_frames: Optional[int] = args.max_frames
     if max_frames is not None and max_frames < 1:
         raise ValueError(f"--max-frames: expected a positive integer, got {max_frames}")
     init = parse_box(args.init) if args.init is not None else None
     overrides = dict(parse_overrides(getattr(args, "set", None) or []))
-    out_dir = Path(args.output)
+    check_overrides(overrides, "--set")
+    out_dir = check_output_dir(args.output)
+    force = bool(getattr(args, "force", False))
     source = open_source(args.source)
     with source:
+        video_name = f"{source.name or 'track'}.mp4" if args.video else None
+        existing = _existing_results(out_dir, video_name)
+        if existing and not force:
+            raise ValueError(
+                f"--output: {out_dir} already holds results of an earlier run{_describe_run(out_dir)}: "
+                f"{', '.join(p.name for p in existing)}; pass --force to replace them, or choose another --output"
+            )
         frames = iter(source)
         first = next(frames, None)
         if first is None:
             raise ValueError(f"source {args.source}: no frames could be read")
+        flag = "--init"
         if init is None:
-            init = source.init_box
+            init = _init_from_source(source)
+            flag = "ground truth row 1"
         if init is None:
             init = select_roi(first)
+            flag = "ROI"
+        init = _check_init(init, first, flag)
         tracker = load_tracker(args.model, device=args.device, **overrides)
-        out_dir.mkdir(parents=True, exist_ok=True)
+        t0 = time.perf_counter()
+        tracker.initialize(first, init)  # the last check: a box the tracker refuses touches no output
+        t_track = time.perf_counter()
+        H, W = first.shape[:2]
+        row0 = clamp_to_image(init, W, H)
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ValueError(f"--output: cannot create {out_dir}: {exc.strerror or exc}") from None
+        run_info: dict[str, Any] = {
+            "model": str(args.model),
+            "tracker": tracker.name,
+            "card": {k: v for k, v in getattr(tracker, "card", {}).items() if k != "tracker"},
+            "tracker_config": to_dict(tracker.config) if getattr(tracker, "config", None) is not None else None,
+            "overrides": overrides,
+            "comet_tracker": __version__,
+            "source": str(args.source),
+            "init": [float(v) for v in init],
+            "device": str(args.device),
+            "command": ["comet-tracker", *sys.argv[1:]],
+            "started": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "status": "running",
+            "frames": None,
+        }
+        atomic_write_text(out_dir / RUN_FILE, json.dumps(run_info, indent=2, default=str) + "\n")
         total = source.num_frames
         if max_frames is not None:
             total = max_frames if total is None else min(total, max_frames)
         writer = None
-        if args.video:
-            writer = VideoWriter(out_dir / f"{source.name or 'track'}.mp4", source.fps, (first.shape[1], first.shape[0]))
+        if video_name is not None:
+            writer = BackgroundVideoWriter(out_dir / video_name, source.fps, (W, H))
         from tqdm import tqdm
 
         bar = tqdm(total=total, unit="frame", disable=bool(args.no_progress), dynamic_ncols=True, file=sys.stderr)
         boxes_path = out_dir / "boxes.txt"
         n = 0
-        t0 = time.perf_counter()
+        status = "failed"
         try:
-            with boxes_path.open("w") as fh:
+            # line-buffered: each row reaches the OS as it is written, so a SIGKILL loses none
+            with open(boxes_path, "w", encoding="utf-8", buffering=1) as fh:
                 frame: Optional[np.ndarray] = first
                 while frame is not None:
                     if n == 0:
-                        tracker.initialize(frame, init)
-                        t_track = time.perf_counter()
-                        box, score, state = np.asarray(init, dtype=np.float64), 1.0, "tracked"
+                        box, score, state = row0, 1.0, "tracked"
                     else:
                         box, score, state = tracker.track(frame)
                     fh.write(format_row(box, score, state) + "\n")
@@ -151,16 +251,31 @@ def cli_main(args: argparse.Namespace) -> int:
                     if max_frames is not None and n >= max_frames:
                         break
                     frame = next(frames, None)
+            status = "complete"
+        except KeyboardInterrupt:
+            status = "interrupted"
+            raise
         finally:
             bar.close()
             if writer is not None:
                 writer.close()
+            announced = source.num_frames
+            short = (status == "complete" and announced is not None and n < announced
+                     and (max_frames is None or n < max_frames))
+            run_info.update(status=status, frames=n,
+                            finished=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
+            if short:
+                run_info["ended_early"] = f"read {n} of the {announced} frames the source announced"
+            atomic_write_text(out_dir / RUN_FILE, json.dumps(run_info, indent=2, default=str) + "\n")
         elapsed = time.perf_counter() - t0
+    if short:
+        print(f"warning: {args.source}: read {n} of the {announced} frames its container announces; the file "
+              f"ended early (truncated or damaged?), so boxes.txt has {n} rows", file=sys.stderr)
     summary = tracker.timings.summary()
     print(
         f"tracked {n} frames of {args.source} with {tracker.name} in {elapsed:.1f} s "
         f"({summary['fps']:.1f} frames/s after init, init {summary['init_ms']:.0f} ms); "
-        f"wrote {boxes_path}" + (f" and {writer.path}" if writer is not None else "")
+        f"wrote {boxes_path}, {out_dir / RUN_FILE}" + (f" and {writer.path}" if writer is not None else "")
     )
     print("per frame, wall ms: " + ", ".join(f"{k} {v:.1f}" for k, v in summary["ms"].items()))
     print("per frame, CPU ms:  " + ", ".join(f"{k} {v:.1f}" for k, v in summary["cpu_ms"].items())

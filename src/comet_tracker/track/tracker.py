@@ -66,6 +66,9 @@ __all__ = [
     "resolve_device",
     "default_backbone_threads",
     "STATE_OF_FLAG",
+    "clamp_to_image",
+    "init_box_in_image",
+    "MIN_INIT_SIZE",
 ]
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -292,8 +295,33 @@ def safeguarded_size(old: np.ndarray, refined: np.ndarray, score: float, cfg: Tr
     return np.exp(lo + np.array([ds + 0.5 * da, ds - 0.5 * da]))
 
 
-def _clamp_to_image(box: np.ndarray, width: int, height: int) -> np.ndarray:
-    """Intersect an xywh box with the image, keeping at least a 1 x 1 pixel box inside it."""
+MIN_INIT_SIZE = 1.0  # px: a smaller target box has no pixels to learn from
+
+
+def init_box_in_image(box: np.ndarray, width: int, height: int) -> np.ndarray:
+    """The init box the tracker starts from: ``box`` itself for every real box, else an error or a cut.
+
+    A width or height below ``MIN_INIT_SIZE`` (1 px) is a ``ValueError`` naming the box: there is no
+    target to learn (and sizes such as 1e-300 would under- and overflow the search-area arithmetic).
+    A box reaching more than a whole image size beyond the image (``--init 0,0,1e30,1e30``) is cut
+    to the image expanded by its own size on every side, which keeps the arithmetic finite; a box
+    that overhangs the image by less, as ground truth of targets entering the view does, is kept as
+    it is (ATOM starts from the raw box).
+    """
+    b = np.asarray(box, dtype=np.float64)
+    if not (b[2] >= MIN_INIT_SIZE and b[3] >= MIN_INIT_SIZE):
+        raise ValueError(
+            f"box_xywh: width and height must be at least {MIN_INIT_SIZE:g} px, got {b.tolist()}"
+        )
+    x1, y1 = max(b[0], -float(width)), max(b[1], -float(height))
+    x2, y2 = min(b[0] + b[2], 2.0 * width), min(b[1] + b[3], 2.0 * height)
+    if (x1, y1, x2, y2) == (b[0], b[1], b[0] + b[2], b[1] + b[3]):
+        return b
+    return np.array([x1, y1, max(x2 - x1, MIN_INIT_SIZE), max(y2 - y1, MIN_INIT_SIZE)], dtype=np.float64)
+
+
+def clamp_to_image(box: np.ndarray, width: int, height: int) -> np.ndarray:
+    """The box as reported: intersected with the image, keeping at least a 1 x 1 px box inside it."""
     x, y, w, h = (float(v) for v in box)
     vals = [x, y, w, h]
     if not all(math.isfinite(v) for v in vals):
@@ -490,7 +518,7 @@ class Tracker:
 
     def _output_box(self) -> np.ndarray:
         box = np.concatenate([self.pos - self.target_sz / 2.0, self.target_sz])
-        return _clamp_to_image(box, *self.image_wh)
+        return clamp_to_image(box, *self.image_wh)
 
     # ------------------------------------------------------------------ initialise
     def _frame_threads(self) -> Optional[int]:
@@ -529,6 +557,7 @@ class Tracker:
             W, H = self.image_wh
             if box[0] >= W or box[1] >= H or box[0] + box[2] <= 0 or box[1] + box[3] <= 0:
                 raise ValueError(f"box_xywh: {box.tolist()} lies entirely outside the {W}x{H} image")
+            box = init_box_in_image(box, W, H)
             self.gen = torch.Generator()
             self.gen.manual_seed(cfg.seed if cfg.seed is not None else int(torch.randint(0, 2**62, (1,)).item()))
             self.frame_num = 1
@@ -830,6 +859,15 @@ class Tracker:
 # --------------------------------------------------------------------------------------------------
 def _looks_like_path(name: str) -> bool:
     return name.endswith(".safetensors") or os.sep in name or (os.altsep is not None and os.altsep in name) or Path(name).is_file()
+
+
+def check_overrides(overrides: Mapping[str, Any], flag: str = "overrides") -> None:
+    """Raise ``ValueError`` (naming ``flag``) for overrides no :class:`TrackerConfig` accepts, before
+    any model is loaded: unknown names and invalid values alike."""
+    try:
+        _config_with(TrackerConfig(), [("overrides", overrides)])
+    except ValueError as exc:
+        raise ValueError(f"{flag}: {exc}") from None
 
 
 def _config_with(base: TrackerConfig, layers: list[tuple[str, Mapping[str, Any]]]) -> TrackerConfig:
