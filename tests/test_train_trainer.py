@@ -203,6 +203,14 @@ def test_missing_dataset_root_is_named(tmp_path, capsys):
     assert rc == 1 and "--data lasot=DIR" in capsys.readouterr().err
 
 
+def test_a_mistyped_data_key_is_an_error_listing_the_keys_in_use(tmp_path, capsys):
+    root = _folder_dataset(tmp_path / "data", n_seq=1)
+    rc = cli(["train", "--config", str(SMOKE), "--output", str(tmp_path / "o"),
+              "--set", 'data.datasets=[{name = "folder", key = "mine"}]', "--data", f"mien={root}"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 1 and "'mien'" in err and "mine=DIR" in err and not (tmp_path / "o").exists()
+
+
 def test_bad_config_key_or_type_is_named(tmp_path, capsys):
     assert cli(["train", "--config", str(SMOKE), "--output", str(tmp_path / "o"), "--set", "processing.T3=0.5"]) == 1
     assert "'T3'" in capsys.readouterr().err

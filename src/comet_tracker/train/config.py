@@ -367,6 +367,18 @@ def parse_data_roots(items: Sequence[str]) -> dict[str, Path]:
     return roots
 
 
+def check_data_keys(cfg: "TrainConfig", cli_roots: Mapping[str, Path]) -> None:
+    """Refuse ``--data`` names that no dataset of ``cfg`` reads (a typo such as ``foldr=`` would
+    otherwise be silently ignored while the config's own root, or an error about it, wins)."""
+    used = sorted({ds.data_key for ds in (*cfg.data.datasets, *cfg.validation.datasets) if ds.name not in ROOTLESS_DATASETS})
+    unknown = sorted(set(cli_roots) - set(used))
+    if unknown:
+        raise ValueError(
+            f"--data: {', '.join(repr(k) for k in unknown)} is not a dataset this config reads; "
+            f"its datasets take --data {' / '.join(f'{k}=DIR' for k in used) if used else '(none: they are all generated)'}"
+        )
+
+
 def resolve_root(ds: DatasetConfig, cli_roots: Mapping[str, Path]) -> Optional[Path]:
     """The root folder of ``ds``: ``--data`` flag, then config ``root``, then ``COMET_DATA_<KEY>``.
 

@@ -66,6 +66,7 @@ from .config import (
     TrainConfig,
     dump_train_toml,
     load_train_config,
+    check_data_keys,
     parse_data_roots,
     parse_overrides,
     resolve_root,
@@ -1027,7 +1028,9 @@ def train(
     """Train the head described by ``cfg`` into ``output`` (see the module docstring).
 
     Returns a :class:`TrainResult`; the torch thread count of the calling process is restored.
+    A ``data_roots`` name that no dataset of ``cfg`` reads is a ``ValueError`` listing the names it does.
     """
+    check_data_keys(cfg, dict(data_roots or {}))
     threads = torch.get_num_threads()
     run = None
     try:
