@@ -249,6 +249,11 @@ class BackboneRunner:
         spin: let ONNX Runtime's idle worker threads busy-wait for the next call. Off by default:
             between backbone calls the tracker runs torch code on the same few cores, and spinning
             threads slowed both down about 2x on a loaded 2-core machine.
+        max_batch: run a larger batch in chunks of this many images (``None``: in one call). ONNX
+            Runtime's memory arena keeps the activations of the largest batch it ever ran for the
+            life of the session, so one call on the tracker's ~30 augmented first-frame crops would
+            pin ~600 MB for good; chunks of 2 pin ~25 MB for a few percent more initialisation time.
+            Outputs are identical (every image is computed independently).
 
     ONNX Runtime here is its CPU build, so a backbone on another device always runs in torch
     (``"auto"``) or is an error (``"onnx"``).
@@ -263,6 +268,7 @@ class BackboneRunner:
         cache_dir: Union[str, os.PathLike, None] = "auto",
         verify: bool = True,
         spin: bool = False,
+        max_batch: int | None = 2,
     ) -> None:
         if not isinstance(backbone, FrozenBackbone):
             raise ValueError(f"backbone: expected a module from build_backbone, got {type(backbone).__name__}")
@@ -270,6 +276,9 @@ class BackboneRunner:
             raise ValueError(f"backend: expected 'auto', 'onnx' or 'torch', got {backend!r}")
         if threads is not None and (not isinstance(threads, int) or threads < 1):
             raise ValueError(f"threads: expected a positive integer or None, got {threads!r}")
+        if max_batch is not None and (isinstance(max_batch, bool) or not isinstance(max_batch, int) or max_batch < 1):
+            raise ValueError(f"max_batch: expected a positive integer or None, got {max_batch!r}")
+        self.max_batch = max_batch
         size: tuple[int, int] | None = None
         if input_size is not None:
             pair = (input_size, input_size) if isinstance(input_size, int) else tuple(input_size)
@@ -331,7 +340,12 @@ class BackboneRunner:
         if session is None:  # this size failed to export in "auto" mode
             return self._torch_features(images)
         x = images.detach().to("cpu", torch.float32).contiguous().numpy()
-        outs = session.run(None, {"images": x})  # type: ignore[attr-defined]
+        step = self.max_batch or x.shape[0]
+        if x.shape[0] <= step:
+            outs = session.run(None, {"images": x})  # type: ignore[attr-defined]
+        else:
+            parts = [session.run(None, {"images": x[i:i + step]}) for i in range(0, x.shape[0], step)]
+            outs = [np.concatenate([p[k] for p in parts], axis=0) for k in range(len(parts[0]))]
         keys = tuple(self.backbone.spec.channels)
         return {k: torch.from_numpy(np.ascontiguousarray(o)).to(images.device) for k, o in zip(keys, outs)}
 

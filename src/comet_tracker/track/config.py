@@ -200,6 +200,10 @@ class TrackerConfig:
         backbone_backend: ``"auto"`` (ONNX Runtime on CPU when it works), ``"onnx"`` or ``"torch"``.
         backbone_threads: ONNX Runtime intra-op threads of the backbone (``None``: the usable cores,
             at most 4 and at most torch's thread count; see ``tracker.default_backbone_threads``).
+        backbone_max_batch: run the first frame's augmented crops through the backbone in chunks of
+            this many (``None``: one batch). ONNX Runtime keeps the memory of the largest batch it
+            ran for the session's life: one batch of ~30 crops pins ~600 MB, chunks of 2 ~25 MB, for
+            ~5 % more initialisation time. Same features either way.
         head_backend: the head's per-frame test stream (``test_features``) in ONNX Runtime
             (``"auto"``: when it imports and matches eager torch within 1e-5; ``"onnx"``; ``"torch"``).
         closed_form_box_gradients: the refinement's IoU and CLE box gradients in closed form
@@ -311,6 +315,7 @@ class TrackerConfig:
     # -- runtime
     backbone_backend: Literal["auto", "onnx", "torch"] = "auto"
     backbone_threads: Optional[int] = None
+    backbone_max_batch: Optional[int] = 2
     head_backend: Literal["auto", "onnx", "torch"] = "auto"
     closed_form_box_gradients: bool = True
     overlap_stages: bool = True
@@ -385,6 +390,8 @@ class TrackerConfig:
             _count("small_op_threads", self.small_op_threads, minimum=1)
         if self.backbone_threads is not None:
             _count("backbone_threads", self.backbone_threads, minimum=1)
+        if self.backbone_max_batch is not None:
+            _count("backbone_max_batch", self.backbone_max_batch, minimum=1)
         for name in ("backbone_backend", "head_backend"):
             if getattr(self, name) not in ("auto", "onnx", "torch"):
                 raise ConfigError(f"{name}: expected 'auto', 'onnx' or 'torch', got {getattr(self, name)!r}")

@@ -41,6 +41,7 @@ import os
 import sys
 import threading
 import time
+import weakref
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
@@ -195,6 +196,55 @@ def _lower_thread_priority() -> None:
         os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
     except (AttributeError, OSError):  # pragma: no cover - restricted sandboxes
         pass
+
+
+def fixed_crop_size(cfg: TrackerConfig, max_stride: int) -> Optional[int]:
+    """The search crop's side when it does not depend on the target (min = max sample size), else None."""
+    if cfg.min_image_sample_size == cfg.max_image_sample_size:
+        return round_crop_size(math.sqrt(cfg.max_image_sample_size), max_stride, cfg.feature_size_odd)
+    return None
+
+
+def backbone_runner(backbone: Any, cfg: TrackerConfig, device: torch.device) -> Any:
+    """``backbone`` (a :class:`FrozenBackbone`) on ``device`` wrapped in a runner with ``cfg``'s
+    backend, threads and batch chunking (the exported size is the fixed crop size, if any)."""
+    from ..models.backbone_runtime import BackboneRunner
+
+    threads = cfg.backbone_threads if cfg.backbone_threads is not None else default_backbone_threads()
+    size = fixed_crop_size(cfg, int(max(backbone.spec.strides.values())))
+    return BackboneRunner(backbone.to(device), backend=cfg.backbone_backend, threads=threads, input_size=size,
+                          max_batch=cfg.backbone_max_batch)
+
+
+# Backbone runners shared by the trackers of one process, while any of them is alive (load_tracker).
+_SHARED_RUNNERS: "weakref.WeakValueDictionary[tuple, Any]" = weakref.WeakValueDictionary()
+_SHARED_LOCK = threading.Lock()
+
+
+def shared_backbone_runner(name: str, weights: Any, cfg: TrackerConfig, device: torch.device) -> Any:
+    """One backbone runner per (backbone, weights, device and runtime settings) in this process.
+
+    The backbone is frozen, so every tracker can run the same module and the same ONNX Runtime
+    sessions (which are thread-safe); a second tracker then costs its own state only, not another
+    copy of the backbone, its exported graphs and their memory arenas. Weights given as anything
+    but a file path or ``"bundled"`` are not shared. The runner is freed with its last tracker.
+    """
+    from ..models.backbones import build_backbone
+
+    threads = cfg.backbone_threads if cfg.backbone_threads is not None else default_backbone_threads()
+    if weights is None or isinstance(weights, str) or isinstance(weights, os.PathLike):
+        wkey = "bundled" if weights in (None, "bundled") else str(Path(weights).expanduser().resolve())
+        key = (name, wkey, str(device), cfg.backbone_backend, threads, cfg.backbone_max_batch,
+               cfg.min_image_sample_size, cfg.max_image_sample_size, cfg.feature_size_odd)
+    else:
+        key = None
+    with _SHARED_LOCK:
+        runner = _SHARED_RUNNERS.get(key) if key is not None else None
+        if runner is None:
+            runner = backbone_runner(build_backbone(name, weights=weights), cfg, device)
+            if key is not None:
+                _SHARED_RUNNERS[key] = runner
+    return runner
 
 
 def default_backbone_threads() -> int:
@@ -378,9 +428,7 @@ class Tracker:
         # The crop is rounded to the coarsest stride, so every feature map tiles it exactly.
         self.max_stride = int(max(spec.strides.values()))
         if isinstance(backbone, FrozenBackbone):
-            backbone = backbone.to(self.device)
-            threads = cfg.backbone_threads if cfg.backbone_threads is not None else default_backbone_threads()
-            backbone = BackboneRunner(backbone, backend=cfg.backbone_backend, threads=threads, input_size=self._fixed_crop_size())
+            backbone = backbone_runner(backbone, cfg, self.device)
         self.backbone = backbone
         if cfg.use_iou_net:
             if head is None:
@@ -470,10 +518,7 @@ class Tracker:
     # ------------------------------------------------------------------ geometry helpers
     def _fixed_crop_size(self) -> Optional[int]:
         """The crop size when it does not depend on the target (min = max sample size), else None."""
-        cfg = self.config
-        if cfg.min_image_sample_size == cfg.max_image_sample_size:
-            return round_crop_size(math.sqrt(cfg.max_image_sample_size), self.max_stride, cfg.feature_size_odd)
-        return None
+        return fixed_crop_size(self.config, self.max_stride)
 
     def _crop_transform(self) -> CropTransform:
         return CropTransform(
@@ -906,7 +951,6 @@ def load_tracker(
     ``use_iou_net=False`` builds the classifier-only tracker, which needs no head file.
     """
     from ..models import zoo
-    from ..models.backbones import build_backbone
 
     cfg = _config_with(TrackerConfig(), [("overrides", overrides)])  # fail fast on unknown keys
     device = resolve_device(device)
@@ -957,7 +1001,7 @@ def load_tracker(
     cfg = _config_with(TrackerConfig(), layers)
     if cfg.use_iou_net and net is None:
         raise ValueError("use_iou_net=True needs a head checkpoint")
-    backbone = build_backbone(str(backbone_name), weights=bw)
+    backbone = shared_backbone_runner(str(backbone_name), bw, cfg, device)
     label = entry.name if entry is not None else Path(name).stem
     return Tracker(backbone, net if cfg.use_iou_net else None, cfg, device=device, name=label, card=card)
 
