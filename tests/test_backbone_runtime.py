@@ -5,6 +5,7 @@ import logging
 from pathlib import Path
 
 import pytest
+import numpy as np
 import torch
 
 import comet_tracker
@@ -123,3 +124,38 @@ def test_torch_backend_never_exports(lite0, monkeypatch):
     runner = BackboneRunner(lite0, backend="torch")
     assert runner.backend == "torch"
     assert runner(torch.rand(1, 3, 32, 32))["block4"].shape == (1, 112, 2, 2)
+
+
+def test_chunked_batches_give_the_same_features_and_bound_the_arena(lite0):
+    """``max_batch`` splits a batch into independent calls: outputs equal one big call's."""
+    x = torch.rand(5, 3, 64, 64, generator=torch.Generator().manual_seed(3))
+    whole = BackboneRunner(lite0, backend="onnx", threads=1, input_size=64, cache_dir=None, max_batch=None)(x)
+    chunked = BackboneRunner(lite0, backend="onnx", threads=1, input_size=64, cache_dir=None, max_batch=2)(x)
+    for k in whole:
+        assert chunked[k].shape == whole[k].shape
+        torch.testing.assert_close(chunked[k], whole[k], rtol=1e-5, atol=1e-5)
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="max_batch"):
+            BackboneRunner(lite0, backend="torch", max_batch=bad)
+
+
+def test_trackers_of_one_process_share_one_backbone_runner(tmp_path):
+    """Two trackers of the same model share the runner; it goes with the last of them."""
+    import gc
+
+    from comet_tracker import load_tracker
+    from comet_tracker.track import tracker as tracker_mod
+
+    a = load_tracker("comet-lite0", use_iou_net=False, backbone_backend="torch")
+    b = load_tracker("comet-lite0", use_iou_net=False, backbone_backend="torch")
+    c = load_tracker("comet-lite0", use_iou_net=False, backbone_backend="torch", backbone_max_batch=4)
+    assert a.backbone is b.backbone and c.backbone is not a.backbone and c.backbone.max_batch == 4
+    # both track independently from the shared runner
+    img = np.random.default_rng(0).integers(0, 255, (120, 160, 3), dtype=np.uint8)
+    a.initialize(img, [40, 40, 20, 20])
+    b.initialize(img, [90, 60, 16, 16])
+    assert not np.allclose(a.track(img).box, b.track(img).box)
+    before = len(tracker_mod._SHARED_RUNNERS)
+    del a, b
+    gc.collect()
+    assert len(tracker_mod._SHARED_RUNNERS) == before - 1
