@@ -211,6 +211,14 @@ def test_a_mistyped_data_key_is_an_error_listing_the_keys_in_use(tmp_path, capsy
     assert rc == 1 and "'mien'" in err and "mine=DIR" in err and not (tmp_path / "o").exists()
 
 
+def test_unwritable_train_output_is_one_line(tmp_path, capsys):
+    a_file = tmp_path / "f"
+    a_file.write_text("x")
+    rc = cli(["train", "--config", str(SMOKE), "--output", str(a_file / "run")])
+    err = capsys.readouterr().err
+    assert rc == 1 and "is a file, not a folder" in err and "Traceback" not in err
+
+
 def test_bad_config_key_or_type_is_named(tmp_path, capsys):
     assert cli(["train", "--config", str(SMOKE), "--output", str(tmp_path / "o"), "--set", "processing.T3=0.5"]) == 1
     assert "'T3'" in capsys.readouterr().err

@@ -200,5 +200,8 @@ def run_demo(output: str | Path = "demo", frames: Optional[int] = None, seed: Op
 
 def cli_main(args: argparse.Namespace) -> int:
     """``comet-tracker demo [--output DIR] [--frames N] [--seed S] [--model NAME|PATH] [--device D]``."""
+    from .files import check_output_dir
+
+    check_output_dir(args.output)
     run_demo(args.output, frames=args.frames, seed=args.seed, device=args.device, model=args.model)
     return 0

@@ -52,7 +52,7 @@ import torch
 from torch import Tensor, nn
 
 from ..config import ConfigError, save_json, to_dict
-from ..files import atomic_open
+from ..files import atomic_open, check_output_dir
 from .checkpointing import (
     HEAD_FILE,
     checkpoint_name,
@@ -1059,6 +1059,7 @@ def cli_main(args: argparse.Namespace) -> int:
     _setup_logging(env)
     cfg = load_train_config(args.config, parse_overrides(args.set or []))
     roots = parse_data_roots(args.data or [])
+    check_output_dir(args.output)
     try:
         train(cfg, args.output, roots, resume=bool(args.resume), device=args.device)
     except TrainingInterrupted as stop:
