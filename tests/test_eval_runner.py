@@ -418,3 +418,45 @@ def test_cli_eval_dataset_option_canvas_is_used_recorded_and_checked(tmp_path, c
     assert "dataset_options {'canvas': True}" in capsys.readouterr().err
     assert _eval(root, tmp_path / "out2", "--dataset-option", "no_such_option=1") != 0
     assert "no_such_option" in capsys.readouterr().err
+
+
+def test_cli_eval_perturb_scores_the_perturbed_truth_beside_the_clean_one(folder_data, tmp_path, capsys):
+    from comet_tracker.eval.perturb import parse_perturbations, perturb_sequence
+    from comet_tracker.eval.results import read_states
+
+    out = tmp_path / "out"
+    assert _eval(folder_data, out) == 0
+    assert _eval(folder_data, out, "--perturb", "camera_shake=6", "--perturb", "occlusion=3") == 0
+    d = out / "csrt@camera_shake=6+occlusion=3"
+    settings = json.loads((d / "settings.json").read_text())
+    assert settings["perturbations"] == "camera_shake=6+occlusion=3"
+    m = json.loads((d / "metrics.json").read_text())
+    seq = load_dataset("folder", folder_data, sequences=["a"])[0]
+    pert = perturb_sequence(seq, parse_perturbations(["occlusion=3", "camera_shake=6"]))
+    # row 0 is the perturbed init box, and the metrics are those of the perturbed truth
+    np.testing.assert_allclose(read_boxes(d / "a.txt")[0], np.round(pert.boxes[0], 2), atol=0.006)
+    assert int(pert.visible.sum()) == FRAMES - 3
+    from comet_tracker.eval.metrics import curves_from_errors
+
+    want = curves_from_errors(frame_errors(read_boxes(d / "a.txt"), pert.boxes, pert.visible)).scores()
+    against_clean = curves_from_errors(frame_errors(read_boxes(d / "a.txt"), seq.boxes, seq.visible)).scores()
+    assert m["sequences"]["a"]["auc"] == pytest.approx(want["auc"]) and want["auc"] != pytest.approx(against_clean["auc"])
+    # per-frame states and scores are saved for every result
+    for folder in (out / "csrt", d):
+        states, scores = read_states(folder / "a_state.txt")
+        assert len(states) == FRAMES and states[0] == "init" and scores[0] == 1.0
+    # report: both rows, and the robustness table pairs them
+    capsys.readouterr()
+    assert main(["report", "--results", str(out), "--dataset", "folder", "--root", str(folder_data)]) == 0
+    printed = capsys.readouterr().out
+    assert "Robustness" in printed and "camera_shake=6+occlusion=3" in printed
+    md = (out / "report.md").read_text()
+    row = next(line for line in md.splitlines() if line.startswith("| csrt | camera_shake=6+occlusion=3"))
+    clean = json.loads((out / "csrt" / "metrics.json").read_text())["overall"]["auc"]
+    assert f"{100 * (m['overall']['auc'] - clean):+.1f}" in row
+    # a perturbation a sequence cannot take leaves it out, with the reason
+    assert _eval(folder_data, out, "--perturb", "occlusion=7") == 1
+    err_text = capsys.readouterr().err
+    assert "too few to occlude 7" in err_text
+    with pytest.raises(SystemExit):
+        main(["eval", "--help"])

@@ -76,6 +76,9 @@ def add_eval(sub: argparse._SubParsersAction) -> None:
                    help="how frames without a visible target are scored (default: exclude them)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help=_TRACKER_SET_HELP + "; COMET-family trackers only")
+    p.add_argument("--perturb", action="append", default=[], metavar="KIND=VALUE",
+                   help="seeded robustness perturbation, repeatable: camera_shake=PX, occlusion=N, out_of_view=N, "
+                        "frame_drop=K (results go to <tracker>@<perturbations>/)")
     p.set_defaults(func=_dispatch("comet_tracker.eval.runner"))
 
 

@@ -169,4 +169,7 @@ class Sequence:
         crops = self.extra.get("crops")
         if crops is not None:
             h.update(np.ascontiguousarray(crops, dtype=np.float64).tobytes())
+        for key in ("source_digest", "perturbations"):  # a perturbed copy of another sequence
+            if self.extra.get(key):
+                h.update(f"{key}\0{self.extra[key]}\0".encode())
         return h.hexdigest()[:24]

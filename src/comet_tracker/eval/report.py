@@ -73,7 +73,7 @@ from .metrics import (
     size_errors,
     target_size,
 )
-from .identity import check_identity
+from .identity import check_identity, read_settings
 from .plots import plot_all
 from .results import (
     ResultFileWarning,
@@ -460,6 +460,17 @@ def _tables(scores: list[TrackerScore], sequences: Seq[Sequence], dataset: str) 
           *z.counts().values(), z.items, z.skipped] for s, z in zip(scores, sizes)],
     )
 
+    robust = robustness_rows(scores)
+    if robust:
+        md.append("## Robustness\n")
+        md.append("Each `<tracker>@<perturbation>` result (``eval --perturb``) beside the same tracker's clean result; "
+                  "perturbed figures score the perturbed ground truth (occluded and out-of-view frames count as "
+                  "absent). AUC change in points.\n")
+        md.append(_markdown(["Tracker", "Perturbation", "P@20 clean", "P@20 perturbed", "AUC clean", "AUC perturbed",
+                             "AUC change"], robust))
+        files["robustness.csv"] = _csv(["tracker", "perturbation", "precision_clean", "precision_perturbed",
+                                        "auc_clean", "auc_perturbed", "auc_change_points"], robust)
+
     # box sizes, overall
     md.append("## Box size\n")
     md.append(_SIZE_NOTE)
@@ -573,11 +584,13 @@ def build_report(
     names = list(trackers) if trackers else discover_trackers(res)
     if not names:
         raise FileNotFoundError(f"--results {res}: no tracker folders with result files (<tracker>/<sequence>.txt)")
+    per_tracker: dict[str, list[Sequence]] = {}
     for n in names:
         if not (res / n).is_dir():
             raise FileNotFoundError(f"tracker {n!r}: results folder not found: {res / n}")
-        check_identity(res / n, sequences, root if root is not None else "this dataset", "--root")
-    scores = [score_tracker(res / n, sequences, tracker=n, dataset=dataset, absent=absent) for n in names]
+        per_tracker[n] = sequences_for_results(res / n, sequences)
+        check_identity(res / n, per_tracker[n], root if root is not None else "this dataset", "--root")
+    scores = [score_tracker(res / n, per_tracker[n], tracker=n, dataset=dataset, absent=absent) for n in names]
     written: list[Path] = []
     for s in scores:
         written.append(write_tracker_outputs(s, out / s.tracker, plots=False))
@@ -586,6 +599,37 @@ def build_report(
         written.append(atomic_write_text(out / fname, text))
     written += plot_all({s.tracker: s.overall for s in scores}, out, dataset)
     return {"scores": scores, "files": written, "tables": tables}
+
+
+def sequences_for_results(folder: str | Path, sequences: Seq[Sequence]) -> list[Sequence]:
+    """The sequences a results folder is scored on: ``sequences``, perturbed as its ``settings.json``
+    says when ``eval --perturb`` made it (sequences that could not take the perturbation are left out,
+    as ``eval`` left them out)."""
+    from .perturb import parse_perturbations, perturb_sequences_or_report
+
+    settings = read_settings(folder) or {}
+    label = settings.get("perturbations")
+    if not label:
+        return list(sequences)
+    perts = parse_perturbations(str(label).split("+"))
+    return perturb_sequences_or_report(sequences, perts)[0]
+
+
+def robustness_rows(scores: Seq[TrackerScore]) -> list[list[str]]:
+    """``[tracker, perturbation, clean P@20, perturbed P@20, clean AUC, perturbed AUC, AUC change]``
+    for every ``<tracker>@<perturbation>`` result beside a clean ``<tracker>`` one (clean "-" if absent)."""
+    by_name = {s.tracker: s for s in scores}
+    rows = []
+    for s in scores:
+        base, sep, label = s.tracker.partition("@")
+        if not sep:
+            continue
+        clean = by_name.get(base)
+        c_p = "-" if clean is None else _pct(clean.overall.precision_score)
+        c_a = "-" if clean is None else _pct(clean.overall.auc)
+        delta = "-" if clean is None else f"{100 * (s.overall.auc - clean.overall.auc):+.1f}"
+        rows.append([base, label, c_p, _pct(s.overall.precision_score), c_a, _pct(s.overall.auc), delta])
+    return rows
 
 
 def dataset_options(items: Optional[Seq[str]]) -> dict[str, Any]:
@@ -665,6 +709,9 @@ def cli_main(args: argparse.Namespace) -> int:
     md = rep["tables"]["report.md"]
     overall = md.split("## Overall\n", 1)[1].split("\n## ", 1)[0]
     print(overall.strip())
+    if "## Robustness\n" in md:
+        print("\nRobustness (clean vs perturbed):")
+        print(md.split("## Robustness\n", 1)[1].split("\n## ", 1)[0].split("\n", 2)[-1].strip())
     print("\nBox size (natural-log ratios to the GT, factor in brackets; area bias < 0: boxes too small):")
     print(_size_table(rep["scores"]).strip())
     print(f"report: {out / 'report.md'} (tables, CSV and plots in {out})", file=sys.stderr)

@@ -43,6 +43,9 @@ __all__ = [
     "format_boxes",
     "write_boxes",
     "write_times",
+    "write_states",
+    "read_states",
+    "state_path",
     "read_table",
     "read_boxes",
     "read_times",
@@ -93,6 +96,37 @@ def format_boxes(boxes: np.ndarray) -> str:
 def write_boxes(path: str | Path, boxes: np.ndarray) -> Path:
     """Atomically write a result file (``format_boxes``)."""
     return atomic_write_text(path, format_boxes(boxes))
+
+
+def state_path(boxes_path: str | Path) -> Path:
+    """``<seq>_state.txt`` beside a result file ``<seq>.txt`` (``<seq>_001_state.txt`` for run 1)."""
+    p = Path(boxes_path)
+    return p.with_name(p.stem + "_state.txt")
+
+
+def write_states(path: str | Path, states: Iterable[str], scores: Iterable[float]) -> Path:
+    """Atomically write one ``state,score`` row per frame (row 0: ``init,1.0000``), so the tracker's
+    own confidence can be scored against the ground truth (is ``lost`` right when it says so?)."""
+    rows = []
+    for st, sc in zip(states, scores):
+        sc = float(sc)
+        rows.append(f"{st},{sc:.4f}\n" if np.isfinite(sc) else f"{st},nan\n")
+    return atomic_write_text(path, "".join(rows))
+
+
+def read_states(path: str | Path) -> tuple[list[str], np.ndarray]:
+    """``(states, scores)`` of a file written by :func:`write_states`."""
+    states, scores = [], []
+    for lineno, line in enumerate(Path(path).read_text(encoding="utf-8").splitlines(), start=1):
+        if not line.strip():
+            continue
+        st, sep, sc = line.partition(",")
+        try:
+            scores.append(float(sc) if sep else float("nan"))
+        except ValueError:
+            raise ValueError(f"{path}:{lineno}: expected 'state,score', got {line!r}") from None
+        states.append(st.strip())
+    return states, np.asarray(scores, dtype=np.float64)
 
 
 def write_times(path: str | Path, times: Iterable[float]) -> Path:

@@ -53,7 +53,10 @@ from ..files import check_output_dir
 from .metrics import SizeErrors, curves_from_errors, frame_errors
 from .identity import check_identity, read_settings, sequence_digests
 from .peers import PEER_TRACKERS, create_peer
-from .results import atomic_write_text, count_rows, find_results, run_paths, write_boxes, write_times
+from .perturb import parse_perturbations, perturb_sequences_or_report, perturbation_label
+from .results import (
+    atomic_write_text, count_rows, find_results, run_paths, state_path, write_boxes, write_states, write_times,
+)
 
 __all__ = [
     "TrackerSpec",
@@ -187,10 +190,11 @@ def _set_threads(threads: Optional[int]) -> None:
         torch.set_num_threads(int(threads))
 
 
-def track_sequence(tracker: Any, seq: Sequence) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """Run ``tracker`` over ``seq`` from its first GT box: ``(boxes (N,4), seconds (N,), states)``.
+def track_sequence(tracker: Any, seq: Sequence) -> tuple[np.ndarray, np.ndarray, list[str], np.ndarray]:
+    """Run ``tracker`` over ``seq`` from its first GT box: ``(boxes (N,4), seconds (N,), states, scores (N,))``.
 
-    Row 0 is the init box; only the tracker's ``initialize``/``track`` calls are timed.
+    Row 0 is the init box (state ``"init"``, score 1); only the tracker's ``initialize``/``track``
+    calls are timed. A tracker output without a finite ``score`` gets NaN.
     """
     init = np.asarray(seq.boxes[0], dtype=np.float64)
     if not (np.all(np.isfinite(init)) and init[2] > 0 and init[3] > 0):
@@ -199,6 +203,8 @@ def track_sequence(tracker: Any, seq: Sequence) -> tuple[np.ndarray, np.ndarray,
     boxes = np.empty((n, 4), dtype=np.float64)
     times = np.empty(n, dtype=np.float64)
     states = ["init"]
+    scores = np.full(n, np.nan, dtype=np.float64)
+    scores[0] = 1.0
     image = seq.frame(0)
     t0 = time.perf_counter()
     tracker.initialize(image, init.copy())
@@ -214,7 +220,11 @@ def track_sequence(tracker: Any, seq: Sequence) -> tuple[np.ndarray, np.ndarray,
             raise ValueError(f"sequence {seq.name!r} frame {i}: tracker returned an invalid box {box.tolist()}")
         boxes[i] = box
         states.append(str(out.state))
-    return boxes, times, states
+        try:
+            scores[i] = float(out.score)
+        except (TypeError, ValueError, AttributeError):
+            pass
+    return boxes, times, states, scores
 
 
 def _save_tracker_config(tracker: Any, folder: Path) -> None:
@@ -245,9 +255,10 @@ def _execute(task: Task, factory: Callable[[], Any], seeded: bool) -> Outcome:
         tracker = factory()
         if seeded:
             _seed(seed)  # again: building the tracker may have drawn from the global generators
-        boxes, times, states = track_sequence(tracker, seq)
-        # Time file first: the boxes file is the "finished" marker.
+        boxes, times, states, frame_scores = track_sequence(tracker, seq)
+        # Time and state files first: the boxes file is the "finished" marker.
         write_times(task.times_path, times)
+        write_states(state_path(task.boxes_path), states, frame_scores)
         write_boxes(task.boxes_path, boxes)
         err = frame_errors(boxes, seq.boxes, seq.visible, name=seq.name)
         try:
@@ -537,7 +548,7 @@ def _versions() -> dict[str, str]:
     return out
 
 
-_SETTINGS_KEYS = ("tracker", "model", "dataset", "dataset_options", "runs", "overrides")
+_SETTINGS_KEYS = ("tracker", "model", "dataset", "dataset_options", "runs", "overrides", "perturbations")
 
 
 def _holds_results(folder: Path, sequences: Seq[Sequence]) -> bool:
@@ -596,6 +607,14 @@ def cli_main(args: argparse.Namespace) -> int:
     options = dataset_options(getattr(args, "dataset_options", None))
     broken: list[BrokenSequence] = []
     sequences = load_sequences(args.dataset, root, args.sequences, options, broken=broken)
+    perturbations = parse_perturbations(getattr(args, "perturb", None))
+    if perturbations:
+        sequences, unusable = perturb_sequences_or_report(sequences, perturbations)
+        broken += unusable
+        name = f"{name}@{perturbation_label(perturbations)}"
+        if not sequences:
+            raise ValueError(f"--perturb: no sequence can take {perturbation_label(perturbations)}: "
+                             + "; ".join(f"{b.name}: {b.reason}" for b in unusable[:5]))
     for b in broken:
         print(f"eval: sequence {b.name} cannot be read and is left out: {b.reason}", file=sys.stderr, flush=True)
     runs = 1 if spec.deterministic else int(args.runs)
@@ -606,6 +625,7 @@ def cli_main(args: argparse.Namespace) -> int:
         "model": None if spec.kind == "peer" else spec.name,
         "dataset": args.dataset,
         "dataset_options": options,
+        "perturbations": perturbation_label(perturbations) or None,
         "runs": runs,
         "root": str(root.resolve()),
         "sequences": [s.name for s in sequences],

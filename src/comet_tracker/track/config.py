@@ -195,6 +195,13 @@ class TrackerConfig:
         velocity_momentum: weight of the newest displacement in the velocity's running average
             (only frames flagged normal or hard-negative, after a tracked frame, update it).
         max_extrapolation_frames: lost frames over which the search region keeps moving.
+        camera_motion_compensation: before localising, estimate the camera's motion since the last
+            frame (sparse optical flow outside the target, RANSAC similarity; see
+            :mod:`comet_tracker.track.camera_motion`) and move the search centre (and a lost target's
+            held box) with it. When the estimate is not trusted the frame is not compensated.
+            ``False`` is the paper's behaviour.
+        cmc_max_side, cmc_max_corners, cmc_min_inliers: the estimator's working size (longer side,
+            px), the number of corners followed, and the RANSAC inliers it needs to trust a frame.
 
     Runtime (how the same computation is executed; none changes the algorithm)
         backbone_backend: ``"auto"`` (ONNX Runtime on CPU when it works), ``"onnx"`` or ``"torch"``.
@@ -312,6 +319,10 @@ class TrackerConfig:
     lost_motion_model: Literal["none", "constant_velocity"] = "none"
     velocity_momentum: float = 0.2
     max_extrapolation_frames: int = 15
+    camera_motion_compensation: bool = False
+    cmc_max_side: int = 256
+    cmc_max_corners: int = 80
+    cmc_min_inliers: int = 12
     # -- runtime
     backbone_backend: Literal["auto", "onnx", "torch"] = "auto"
     backbone_threads: Optional[int] = None
@@ -376,6 +387,9 @@ class TrackerConfig:
         if not (0.0 < self.velocity_momentum <= 1.0):
             raise ConfigError(f"velocity_momentum: expected a value in (0, 1], got {self.velocity_momentum!r}")
         _count("max_extrapolation_frames", self.max_extrapolation_frames)
+        _count("cmc_max_side", self.cmc_max_side, minimum=32)
+        _count("cmc_max_corners", self.cmc_max_corners, minimum=4)
+        _count("cmc_min_inliers", self.cmc_min_inliers, minimum=3)
         if not (0.0 < self.size_update_rate <= 1.0):
             raise ConfigError(f"size_update_rate: expected a value in (0, 1], got {self.size_update_rate!r}")
         if not (0.0 <= self.size_update_margin < 1.0):

@@ -55,6 +55,7 @@ from torch import Tensor
 from ..config import ConfigError
 from ..data.sequence import to_rgb
 from ..geometry import CropTransform, as_box, sample_crop
+from .camera_motion import CameraMotionEstimator, MotionEstimate, apply_motion
 from .classifier import Localization, OnlineClassifier, augmented_crops
 from .config import TrackerConfig, round_crop_size, tracker_config_from_dict
 from .refine import RefineResult, jitter_boxes, refine_boxes
@@ -459,6 +460,8 @@ class Tracker:
         self._score_filter: Optional[Tensor] = None  # the filter this frame is scored with
         self.timings = StageTimings(self.device)
         self.debug_info: dict[str, Any] = {}
+        self._camera_motion: Optional[CameraMotionEstimator] = None  # camera_motion_compensation
+        self.camera_motion: Optional[MotionEstimate] = None  # the last frame's accepted estimate
         self._initialized = False
 
     # ------------------------------------------------------------------ worker threads
@@ -605,6 +608,12 @@ class Tracker:
             box = init_box_in_image(box, W, H)
             self.gen = torch.Generator()
             self.gen.manual_seed(cfg.seed if cfg.seed is not None else int(torch.randint(0, 2**62, (1,)).item()))
+            self._camera_motion = None
+            self.camera_motion = None
+            if cfg.camera_motion_compensation:
+                self._camera_motion = CameraMotionEstimator(
+                    max_side=cfg.cmc_max_side, max_corners=cfg.cmc_max_corners, min_inliers=cfg.cmc_min_inliers)
+                self._camera_motion.reset(img)
             self.frame_num = 1
             self.pos = np.array([box[0] + box[2] / 2.0, box[1] + box[3] / 2.0])
             self.target_sz = np.array([box[2], box[3]], dtype=np.float64)
@@ -719,6 +728,8 @@ class Tracker:
                     due = self.frame_num + 1 + cfg.filter_update_delay
                     self._pending.append((due, self._submit(self._update_classifier, self.classifier, *args, training=True)))
                 self.frame_num += 1
+                if self._camera_motion is not None:
+                    self._compensate_camera_motion(img)
                 pos_before = self.pos.copy()
                 T = self._crop_transform()
                 crop = self._to_tensor(sample_crop(img, T)[None])
@@ -792,6 +803,18 @@ class Tracker:
         tm.total_cpu_seconds += cpu
         tm.cpu_seconds["other"] += max(0.0, cpu - (tm.staged_seconds(cpu=True) - staged_cpu_before))
         return out
+
+    def _compensate_camera_motion(self, img: np.ndarray) -> None:
+        """Move the search centre (and a lost target's held box) with the camera (config docstring)."""
+        prev_box = np.concatenate([self.pos - self.target_sz / 2.0, self.target_sz])
+        est = self._camera_motion.estimate(img, prev_box)
+        self.camera_motion = est
+        if est is None:
+            return
+        self.pos = self._clamp_position(apply_motion(est.matrix, self.pos))
+        if self._held_box is not None:
+            c = apply_motion(est.matrix, self._held_box[:2] + self._held_box[2:] / 2.0)
+            self._held_box = clamp_to_image(np.concatenate([c - self._held_box[2:] / 2.0, self._held_box[2:]]), *self.image_wh)
 
     def _motion_update(self, flag: str, pos_before: np.ndarray) -> np.ndarray:
         """The box to report for this frame; keeps the velocity and, while the target is lost, moves

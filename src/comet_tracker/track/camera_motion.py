@@ -1,0 +1,151 @@
+"""Global (camera) motion between consecutive frames, so the search region follows a moving camera.
+
+ATOM and COMET search a window around the target's last position. When a drone yaws, pitches or
+shakes, the whole image moves between two frames, and a small target can jump further than the
+window reaches, or onto a look-alike, before the tracker even looks. :class:`CameraMotionEstimator`
+measures that image motion and the tracker moves its search centre with it before localising
+(``TrackerConfig.camera_motion_compensation``).
+
+Method (a few ms per 1280x720 frame on one core; ``benchmarks/camera_motion.py`` measures it):
+
+1. Both frames are converted to grey and downscaled so the longer side is ``max_side`` pixels.
+2. Up to ``max_corners`` Shi-Tomasi corners are found in the previous frame, outside the target's box
+   grown by ``target_margin`` (the target's own motion is not the camera's).
+3. They are followed into the current frame with pyramidal Lucas-Kanade optical flow (``window``
+   px, ``levels`` pyramid levels: up to ~25 px of motion at the downscaled size); points whose flow
+   fails are dropped, and with ``backward_check`` (off: it doubles the cost, and RANSAC already
+   rejects the outliers) also those that, tracked back, land more than ``max_backward_error`` px
+   from where they started.
+4. A 4-degree-of-freedom similarity (translation, rotation, uniform scale) is fitted with RANSAC
+   (``ransac_threshold`` px at the downscaled size). It is accepted only with at least
+   ``min_inliers`` inliers that are at least ``min_inlier_ratio`` of the tracked points, and a
+   plausible scale change; otherwise the estimate is ``None`` and the tracker does not compensate.
+
+The result maps previous-frame pixel coordinates to current-frame ones (full resolution, 2x3).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional
+
+import cv2
+import numpy as np
+
+__all__ = ["CameraMotionEstimator", "MotionEstimate", "apply_motion"]
+
+
+@dataclass(frozen=True)
+class MotionEstimate:
+    """One frame's camera motion: ``matrix`` (2x3, previous -> current pixels) and its support."""
+
+    matrix: np.ndarray
+    inliers: int
+    tracked: int
+
+    @property
+    def translation(self) -> np.ndarray:
+        return self.matrix[:, 2].copy()
+
+    @property
+    def scale(self) -> float:
+        return float(math.hypot(self.matrix[0, 0], self.matrix[1, 0]))
+
+
+def apply_motion(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Points ``(..., 2)`` mapped by a 2x3 affine matrix."""
+    p = np.asarray(points, dtype=np.float64)
+    return p @ matrix[:, :2].T + matrix[:, 2]
+
+
+class CameraMotionEstimator:
+    """Estimates the camera motion between consecutive frames (module docstring)."""
+
+    def __init__(self, max_side: int = 256, max_corners: int = 80, min_inliers: int = 12,
+                 min_inlier_ratio: float = 0.3, ransac_threshold: float = 1.0, target_margin: float = 2.0,
+                 backward_check: bool = False, max_backward_error: float = 1.0, max_scale_change: float = 1.1,
+                 window: int = 11, levels: int = 2) -> None:
+        if max_side < 32:
+            raise ValueError(f"max_side: expected at least 32 px, got {max_side}")
+        if max_corners < 4 or min_inliers < 3:
+            raise ValueError(f"max_corners >= 4 and min_inliers >= 3 expected, got {max_corners}, {min_inliers}")
+        self.max_side = int(max_side)
+        self.max_corners = int(max_corners)
+        self.min_inliers = int(min_inliers)
+        self.min_inlier_ratio = float(min_inlier_ratio)
+        self.ransac_threshold = float(ransac_threshold)
+        self.target_margin = float(target_margin)
+        self.backward_check = bool(backward_check)
+        self.max_backward_error = float(max_backward_error)
+        self.window = int(window)
+        self.levels = int(levels)
+        self.max_scale_change = float(max_scale_change)
+        self._prev: Optional[np.ndarray] = None
+        self._scale = 1.0
+        self.last: Optional[MotionEstimate] = None
+
+    def _small_grey(self, image: np.ndarray) -> np.ndarray:
+        h, w = image.shape[:2]
+        self._scale = min(1.0, self.max_side / float(max(h, w)))
+        grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
+        if self._scale < 1.0:
+            size = (max(1, int(round(w * self._scale))), max(1, int(round(h * self._scale))))
+            grey = cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
+        return grey
+
+    def reset(self, image: np.ndarray) -> None:
+        """Start a new sequence at ``image`` (RGB uint8)."""
+        self._prev = self._small_grey(image)
+        self.last = None
+
+    def estimate(self, image: np.ndarray, target_box: Optional[np.ndarray] = None) -> Optional[MotionEstimate]:
+        """Motion from the previous frame to ``image``; ``target_box`` (xywh, previous frame) is masked.
+
+        Returns ``None`` (and still advances to ``image``) when the motion cannot be trusted.
+        """
+        cur = self._small_grey(image)
+        prev, self._prev = self._prev, cur
+        self.last = None
+        if prev is None or prev.shape != cur.shape:
+            return None
+        s = self._scale
+        mask = np.full(prev.shape, 255, dtype=np.uint8)
+        if target_box is not None and np.all(np.isfinite(target_box)):
+            x, y, w, h = (float(v) * s for v in target_box)
+            cx, cy = x + w / 2, y + h / 2
+            hw, hh = max(w, 4.0) * self.target_margin / 2, max(h, 4.0) * self.target_margin / 2
+            x0, y0 = max(0, int(cx - hw)), max(0, int(cy - hh))
+            x1, y1 = min(mask.shape[1], int(math.ceil(cx + hw))), min(mask.shape[0], int(math.ceil(cy + hh)))
+            if x1 > x0 and y1 > y0:
+                mask[y0:y1, x0:x1] = 0
+        min_dist = max(4.0, 0.6 * math.sqrt(prev.size / max(self.max_corners, 1)))
+        p0 = cv2.goodFeaturesToTrack(prev, self.max_corners, 0.01, min_dist, mask=mask, blockSize=5)
+        if p0 is None or len(p0) < self.min_inliers:
+            return None
+        lk = dict(winSize=(self.window, self.window), maxLevel=self.levels,
+                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 10, 0.03))
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, None, **lk)
+        if p1 is None:
+            return None
+        ok = st.reshape(-1) == 1
+        if self.backward_check:
+            back, st_b, _ = cv2.calcOpticalFlowPyrLK(cur, prev, p1, None, **lk)
+            ok &= (st_b.reshape(-1) == 1) & (np.linalg.norm((back - p0).reshape(-1, 2), axis=1) <= self.max_backward_error)
+        a, b = p0.reshape(-1, 2)[ok], p1.reshape(-1, 2)[ok]
+        if len(a) < self.min_inliers:
+            return None
+        m, inl = cv2.estimateAffinePartial2D(a, b, method=cv2.RANSAC, ransacReprojThreshold=self.ransac_threshold,
+                                             maxIters=200, confidence=0.99)
+        if m is None or inl is None:
+            return None
+        n_in = int(inl.sum())
+        if n_in < self.min_inliers or n_in < self.min_inlier_ratio * len(a):
+            return None
+        m = m.astype(np.float64)
+        scale = math.hypot(m[0, 0], m[1, 0])
+        if not (1.0 / self.max_scale_change <= scale <= self.max_scale_change) or not np.all(np.isfinite(m)):
+            return None
+        full = m.copy()
+        full[:, 2] /= s  # the linear part is scale-free; translations back to full-resolution pixels
+        self.last = MotionEstimate(full, n_in, int(len(a)))
+        return self.last
