@@ -11,8 +11,10 @@ Method (a few ms per 1280x720 frame on one core; ``benchmarks/camera_motion.py``
 1. Both frames are converted to grey and downscaled so the longer side is ``max_side`` pixels.
 2. Up to ``max_corners`` Shi-Tomasi corners are found in the previous frame, outside the target's box
    grown by ``target_margin`` (the target's own motion is not the camera's).
-3. They are followed into the current frame with pyramidal Lucas-Kanade optical flow (``window``
-   px, ``levels`` pyramid levels: up to ~25 px of motion at the downscaled size); points whose flow
+3. A global shift of the whole frame is measured by phase correlation and used as the starting
+   point of the flow, so large jumps (a fast yaw, dropped frames) are found too.
+   The corners are then followed into the current frame with pyramidal Lucas-Kanade optical flow (``window``
+   px, ``levels`` pyramid levels: some 40 px of motion at the downscaled size); points whose flow
    fails are dropped, and with ``backward_check`` (off: it doubles the cost, and RANSAC already
    rejects the outliers) also those that, tracked back, land more than ``max_backward_error`` px
    from where they started.
@@ -64,7 +66,7 @@ class CameraMotionEstimator:
     def __init__(self, max_side: int = 256, max_corners: int = 80, min_inliers: int = 12,
                  min_inlier_ratio: float = 0.3, ransac_threshold: float = 1.0, target_margin: float = 2.0,
                  backward_check: bool = False, max_backward_error: float = 1.0, max_scale_change: float = 1.1,
-                 window: int = 11, levels: int = 2) -> None:
+                 window: int = 11, levels: int = 3) -> None:
         if max_side < 32:
             raise ValueError(f"max_side: expected at least 32 px, got {max_side}")
         if max_corners < 4 or min_inliers < 3:
@@ -81,6 +83,7 @@ class CameraMotionEstimator:
         self.levels = int(levels)
         self.max_scale_change = float(max_scale_change)
         self._prev: Optional[np.ndarray] = None
+        self._window: Optional[np.ndarray] = None
         self._scale = 1.0
         self.last: Optional[MotionEstimate] = None
 
@@ -124,7 +127,13 @@ class CameraMotionEstimator:
             return None
         lk = dict(winSize=(self.window, self.window), maxLevel=self.levels,
                   criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 10, 0.03))
-        p1, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, None, **lk)
+        # a global shift first (phase correlation of the whole frames), so jumps larger than the
+        # flow's reach (fast yaw, dropped frames) start the flow near the answer
+        if self._window is None or self._window.shape != prev.shape:
+            self._window = cv2.createHanningWindow((prev.shape[1], prev.shape[0]), cv2.CV_32F)
+        (dx, dy), _ = cv2.phaseCorrelate(prev.astype(np.float32), cur.astype(np.float32), self._window)
+        guess = (p0 + np.array([dx, dy], dtype=np.float32)).astype(np.float32)
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, guess, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
         if p1 is None:
             return None
         ok = st.reshape(-1) == 1

@@ -1,0 +1,105 @@
+"""Camera-motion compensation: the estimator's geometry, its refusals, and the tracker using it."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from comet_tracker.track.camera_motion import CameraMotionEstimator, apply_motion
+
+H, W = 360, 640
+
+
+def _scene(seed: int = 0) -> np.ndarray:
+    """A textured aerial-like scene (blurred noise at two scales), larger than the frames cut from it."""
+    rng = np.random.default_rng(seed)
+    coarse = cv2.resize(rng.random((60, 100, 3)).astype(np.float32), (2 * W, 2 * H), interpolation=cv2.INTER_CUBIC)
+    fine = cv2.GaussianBlur(rng.random((2 * H, 2 * W, 3)).astype(np.float32), (0, 0), 1.5)
+    return ((0.6 * coarse + 0.4 * fine) * 255).clip(0, 255).astype(np.uint8)
+
+
+def _view(scene: np.ndarray, m: np.ndarray) -> np.ndarray:
+    return cv2.warpAffine(scene, m, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def _sim(tx: float, ty: float, deg: float = 0.0, zoom: float = 1.0) -> np.ndarray:
+    a = np.radians(deg)
+    c, s = zoom * np.cos(a), zoom * np.sin(a)
+    return np.array([[c, -s, tx], [s, c, ty]])
+
+
+def _then(b: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """``b o a`` for 2x3 matrices."""
+    return (np.vstack([b, [0, 0, 1]]) @ np.vstack([a, [0, 0, 1]]))[:2]
+
+
+@pytest.mark.parametrize("motion", [(17.0, -9.0, 0.0, 1.0), (-24.0, 13.0, 0.8, 1.015), (3.0, 2.0, -0.5, 0.99)])
+def test_estimates_a_known_similarity_to_a_fraction_of_a_pixel(motion):
+    scene = _scene()
+    a = _sim(-W / 2, -H / 2)
+    prev = _view(scene, a)
+    step = _sim(*motion)
+    # the camera moves: the current view is the previous one moved by ``step`` about the frame centre
+    centre = _then(_sim(W / 2, H / 2), _then(step, _sim(-W / 2, -H / 2)))
+    cur = _view(scene, _then(centre, a))
+    est = CameraMotionEstimator()
+    est.reset(prev)
+    m = est.estimate(cur, np.array([300.0, 170.0, 12.0, 10.0]))
+    assert m is not None and m.inliers >= 12
+    pts = np.array([[100.0, 80.0], [320.0, 180.0], [560.0, 300.0]])
+    np.testing.assert_allclose(apply_motion(m.matrix, pts), apply_motion(centre, pts), atol=0.5)
+
+
+def test_the_target_does_not_pull_the_estimate_and_flat_frames_are_refused():
+    scene = _scene(1)
+    prev = _view(scene, _sim(-100, -50))
+    cur = prev.copy()
+    # only the target moves (a textured 40x40 patch jumps 15 px): the camera did not
+    patch = _scene(2)[:40, :40]
+    prev[150:190, 300:340] = patch
+    cur[150:190, 315:355] = patch
+    est = CameraMotionEstimator()
+    est.reset(prev)
+    m = est.estimate(cur, np.array([300.0, 150.0, 40.0, 40.0]))
+    assert m is not None
+    np.testing.assert_allclose(m.translation, [0.0, 0.0], atol=0.3)
+    flat = np.full((H, W, 3), 128, np.uint8)
+    est.reset(flat)
+    assert est.estimate(flat.copy()) is None  # no corners: no compensation, never a guess
+    est.reset(prev)
+    assert est.estimate(np.zeros((H // 2, W // 2, 3), np.uint8)) is None  # another frame size
+
+
+def test_the_tracker_follows_a_still_target_through_large_camera_jumps():
+    """A target still in the scene; the camera jumps up to 90 px between frames. Compensated, the tracker
+    stays on it; the paper's tracker (no compensation) is measured beside it on the same frames."""
+    from comet_tracker.models.backbones import build_backbone
+    from comet_tracker.track.tracker import Tracker, TrackerConfig
+
+    torch.manual_seed(0)
+    scene = _scene(3)
+    target = np.zeros((14, 14, 3), np.uint8)
+    target[2:12, 2:12] = (250, 40, 40)
+    scene[H - 7:H + 7, W - 7:W + 7] = target  # at the scene's centre
+    rng = np.random.default_rng(4)
+    offsets = rng.uniform(-45, 45, size=(25, 2))  # a shake: jumps of up to 90 px between frames
+    offsets[0] = 0.0
+    frames = [_view(scene, _sim(-W / 2 + dx, -H / 2 + dy)) for dx, dy in offsets]
+    truth = np.array([[W / 2 - 7 + dx, H / 2 - 7 + dy] for dx, dy in offsets]) + 7.0  # centres
+    backbone = build_backbone("efficientnet_lite0")
+    errors = {}
+    for on in (True, False):
+        cfg = TrackerConfig(use_iou_net=False, camera_motion_compensation=on, seed=0)
+        t = Tracker(backbone, None, cfg)
+        t.initialize(frames[0], [truth[0, 0] - 7, truth[0, 1] - 7, 14, 14])
+        err = []
+        for i in range(1, len(frames)):
+            b = t.track(frames[i]).box
+            err.append(np.hypot(*(b[:2] + b[2:] / 2 - truth[i])))
+            if on:
+                assert t.camera_motion is not None  # every frame of this textured scene is estimated
+        errors[on] = np.asarray(err)
+    assert np.median(errors[True]) < 3.0 and np.mean(errors[True] < 10) >= 0.95, errors[True]
+    print({k: np.round(v, 1).tolist() for k, v in errors.items()})
+    assert np.mean(errors[True]) < np.mean(errors[False])
