@@ -441,10 +441,12 @@ def test_cli_eval_perturb_scores_the_perturbed_truth_beside_the_clean_one(folder
     want = curves_from_errors(frame_errors(read_boxes(d / "a.txt"), pert.boxes, pert.visible)).scores()
     against_clean = curves_from_errors(frame_errors(read_boxes(d / "a.txt"), seq.boxes, seq.visible)).scores()
     assert m["sequences"]["a"]["auc"] == pytest.approx(want["auc"]) and want["auc"] != pytest.approx(against_clean["auc"])
-    # per-frame states and scores are saved for every result
+    # per-frame states and scores are saved for every result, and the lost state is scored
     for folder in (out / "csrt", d):
         states, scores = read_states(folder / "a_state.txt")
         assert len(states) == FRAMES and states[0] == "init" and scores[0] == 1.0
+    lost = json.loads((d / "metrics.json").read_text())["overall"]
+    assert lost["state_frames"] == 3 * (FRAMES - 1) and lost["lost_actual_frames"] >= 9  # 3 occluded per sequence
     # report: both rows, and the robustness table pairs them
     capsys.readouterr()
     assert main(["report", "--results", str(out), "--dataset", "folder", "--root", str(folder_data)]) == 0

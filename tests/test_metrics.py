@@ -404,3 +404,20 @@ def test_size_errors_need_predictions():
     bare = FrameErrors(e.iou, e.center_error, e.norm_center_error, e.counted, e.valid, e.gt)
     with pytest.raises(ValueError, match="no predictions"):
         size_errors(bare)
+
+
+def test_lost_state_counts_against_visibility_and_iou():
+    from comet_tracker.eval.metrics import LostStateCounts, lost_state_counts
+
+    gt = np.array([[10, 10, 10, 10]] * 6, dtype=float)
+    visible = np.array([True, True, True, False, True, True])
+    pred = gt.copy()
+    pred[2] = [40, 40, 10, 10]  # IoU 0: truly lost although visible
+    pred[5] = [11, 10, 10, 10]  # IoU 0.82: found
+    states = ["init", "tracked", "lost", "lost", "lost", "tracked"]
+    c = lost_state_counts(states, pred, gt, visible)
+    # frames 1..5: truly lost = {2 (IoU 0), 3 (absent)}; said lost = {2, 3, 4}
+    assert (c.frames, c.reported, c.actual, c.correct) == (5, 3, 2, 2)
+    assert c.precision == pytest.approx(2 / 3) and c.recall == 1.0
+    total = c + LostStateCounts(frames=4, reported=0, actual=1, correct=0)
+    assert total.recall == pytest.approx(2 / 3) and np.isnan(LostStateCounts().precision)

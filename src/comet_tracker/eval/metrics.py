@@ -144,6 +144,9 @@ __all__ = [
     "size_log_ratios",
     "size_errors",
     "mean_size_errors",
+    "LOST_IOU",
+    "LostStateCounts",
+    "lost_state_counts",
 ]
 
 PRECISION_THRESHOLDS = np.arange(0, 51, dtype=np.float64)  # pixels, 0..50
@@ -593,3 +596,53 @@ def mean_size_errors(items: Iterable[SizeErrors]) -> SizeErrors:
         items=len(used),
         skipped=len(all_items) - len(used),
     )
+
+
+# --------------------------------------------------------------------------------------------------
+# the tracker's own "lost" state
+# --------------------------------------------------------------------------------------------------
+LOST_IOU = 0.1  # a frame where the box overlaps the target less than this counts as "lost" too
+
+
+@dataclass(frozen=True)
+class LostStateCounts:
+    """How well a tracker's ``lost`` state says that the target is not where its box is.
+
+    On every frame after the first with a recorded state: the tracker said ``lost`` (``reported``);
+    the truth is "lost" when the target is not visible or the box overlaps it with IoU below
+    ``LOST_IOU`` (``actual``). ``precision`` = correct ``lost`` / every ``lost``; ``recall`` =
+    correct ``lost`` / every truly lost frame (NaN when the denominator is zero).
+    """
+
+    frames: int = 0
+    reported: int = 0
+    actual: int = 0
+    correct: int = 0
+
+    def __add__(self, other: "LostStateCounts") -> "LostStateCounts":
+        return LostStateCounts(self.frames + other.frames, self.reported + other.reported,
+                               self.actual + other.actual, self.correct + other.correct)
+
+    @property
+    def precision(self) -> float:
+        return self.correct / self.reported if self.reported else float("nan")
+
+    @property
+    def recall(self) -> float:
+        return self.correct / self.actual if self.actual else float("nan")
+
+
+def lost_state_counts(states: Sequence[str], pred: np.ndarray, gt: np.ndarray, visible: np.ndarray) -> LostStateCounts:
+    """:class:`LostStateCounts` of one run: ``states`` per frame (row 0, the init, is skipped)."""
+    n = min(len(states), pred.shape[0], gt.shape[0], visible.shape[0])
+    if n <= 1:
+        return LostStateCounts()
+    p, g, v = np.asarray(pred[1:n], np.float64), np.asarray(gt[1:n], np.float64), np.asarray(visible[1:n], bool)
+    ok = v & np.isfinite(g).all(axis=1) & np.isfinite(p).all(axis=1)
+    iou = np.zeros(n - 1)
+    if ok.any():
+        iou[ok] = box_iou(p[ok], g[ok])
+    actual = ~ok | (iou < LOST_IOU)
+    reported = np.array([s == "lost" for s in states[1:n]], dtype=bool)
+    return LostStateCounts(frames=n - 1, reported=int(reported.sum()), actual=int(actual.sum()),
+                           correct=int((reported & actual).sum()))

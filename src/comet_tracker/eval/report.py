@@ -64,6 +64,9 @@ from .metrics import (
     SIZE_ERROR_KEYS,
     FrameErrors,
     SizeErrors,
+    LOST_IOU,
+    LostStateCounts,
+    lost_state_counts,
     curves_from_errors,
     frame_errors,
     frames_per_second,
@@ -82,7 +85,9 @@ from .results import (
     find_results,
     fit_rows,
     read_boxes,
+    read_states,
     read_times,
+    state_path,
 )
 
 __all__ = [
@@ -119,6 +124,7 @@ class SequenceScore:
     fps: Optional[float]
     timed_frames: int = 0
     seconds: float = 0.0
+    lost: Optional[LostStateCounts] = None  # the tracker's "lost" state vs the truth, summed over runs
 
     @cached_property
     def size(self) -> SizeErrors:
@@ -150,6 +156,17 @@ class TrackerScore:
         """Overall box-size errors: the mean over the sequences with a usable frame (OTB)."""
         return mean_size_errors(s.size for s in self.sequences.values())
 
+    @cached_property
+    def lost(self) -> Optional[LostStateCounts]:
+        """``lost``-state counts pooled over the sequences with state files; None without any."""
+        have = [s.lost for s in self.sequences.values() if s.lost is not None]
+        if not have:
+            return None
+        total = LostStateCounts()
+        for c in have:
+            total = total + c
+        return total
+
 
 def _include_first(dataset: str) -> bool:
     # GOT-10k's toolkit scores from the second frame on; OTB, pytracking and the UAV toolkits from the first.
@@ -166,8 +183,14 @@ def _score_sequence(
     errors: list[FrameErrors] = []
     curves: list[Curves] = []
     times_all: list[np.ndarray] = []
+    lost: Optional[LostStateCounts] = None
     for run in runs:
         boxes = fit_rows(read_boxes(run.boxes), len(seq), run.boxes)
+        sp = state_path(run.boxes)
+        if sp.is_file():
+            states, _ = read_states(sp)
+            c = lost_state_counts(states, boxes, seq.boxes, seq.visible)
+            lost = c if lost is None else lost + c
         err = frame_errors(
             boxes,
             seq.boxes,
@@ -193,6 +216,7 @@ def _score_sequence(
         fps=fps,
         timed_frames=int(timed.size),
         seconds=float(timed.sum()),
+        lost=lost,
     )
 
 
@@ -242,8 +266,17 @@ def score_tracker(
     )
 
 
+def _lost_summary(c: Optional[LostStateCounts]) -> dict[str, Any]:
+    if c is None:
+        return {}
+    nan_none = lambda v: None if not np.isfinite(v) else float(v)  # noqa: E731
+    return {"lost_precision": nan_none(c.precision), "lost_recall": nan_none(c.recall),
+            "lost_reported_frames": c.reported, "lost_actual_frames": c.actual, "state_frames": c.frames}
+
+
 def _summary(
-    curves: Curves, fps: Optional[float], frames: int, size: SizeErrors, overall: bool = False
+    curves: Curves, fps: Optional[float], frames: int, size: SizeErrors, overall: bool = False,
+    lost: Optional[LostStateCounts] = None,
 ) -> dict[str, Any]:
     out: dict[str, Any] = curves.scores()
     out["fps"] = None if fps is None else float(fps)
@@ -253,6 +286,7 @@ def _summary(
     if overall:
         out["size_sequences"] = int(size.items)
         out["size_skipped_sequences"] = int(size.skipped)
+    out.update(_lost_summary(lost))
     return out
 
 
@@ -262,9 +296,9 @@ def metrics_dict(score: TrackerScore) -> dict[str, Any]:
     return {
         "tracker": score.tracker,
         "dataset": score.dataset,
-        "overall": _summary(score.overall, score.fps, score.frames, score.size, overall=True),
+        "overall": _summary(score.overall, score.fps, score.frames, score.size, overall=True, lost=score.lost),
         "sequences": {
-            n: _summary(s.curves, s.fps, s.frames, s.size) for n, s in score.sequences.items()
+            n: _summary(s.curves, s.fps, s.frames, s.size, lost=s.lost) for n, s in score.sequences.items()
         },
         "runs": runs[-1] if runs else 0,
         "conventions": {
@@ -281,6 +315,9 @@ def metrics_dict(score: TrackerScore) -> dict[str, Any]:
                     "aspect_error_median = median |log((pred w/h) / (GT w/h))|; natural logs, exp() is the "
                     "factor; runs averaged per sequence; overall = mean over sequences with a usable frame "
                     "(size_sequences), the others skipped (size_skipped_sequences); null where none",
+            "lost": "where <seq>_state.txt exists: on frames after the first, lost_precision = frames the "
+                    f"tracker called lost that were truly lost / frames it called lost, lost_recall = / truly lost "
+                    f"frames; truly lost = target not visible or IoU < {LOST_IOU}; pooled over runs and sequences",
         },
         "curves": score.overall.to_dict(),
         "thresholds": {
@@ -352,7 +389,7 @@ def size_curves(score: TrackerScore) -> dict[str, Optional[Curves]]:
 # tables
 # --------------------------------------------------------------------------------------------------
 def _pct(v: Optional[float]) -> str:
-    return "-" if v is None else f"{100.0 * v:.1f}"
+    return "-" if v is None or not np.isfinite(v) else f"{100.0 * v:.1f}"
 
 
 def _rank_marks(values: list[Optional[float]]) -> list[str]:
@@ -459,6 +496,15 @@ def _tables(scores: list[TrackerScore], sequences: Seq[Sequence], dataset: str) 
         [[s.tracker, *s.overall.scores().values(), s.fps, s.frames, *z.scores().values(),
           *z.counts().values(), z.items, z.skipped] for s, z in zip(scores, sizes)],
     )
+
+    lost_rows = [[s.tracker, _pct(s.lost.precision), _pct(s.lost.recall), str(s.lost.reported), str(s.lost.actual),
+                  str(s.lost.frames)] for s in scores if s.lost is not None]
+    if lost_rows:
+        md.append("## Lost state\n")
+        md.append(f"Does the tracker's `lost` state mean the target is lost? Truly lost: not visible, or IoU < {LOST_IOU}. "
+                  "Precision: share of `lost` frames truly lost; recall: share of truly lost frames called `lost` "
+                  "(frames after the first, pooled).\n")
+        md.append(_markdown(["Tracker", "Precision", "Recall", "Said lost", "Truly lost", "Frames"], lost_rows))
 
     robust = robustness_rows(scores)
     if robust:
