@@ -129,10 +129,12 @@ class CameraMotionEstimator:
                   criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 10, 0.03))
         # a global shift first (phase correlation of the whole frames), so jumps larger than the
         # flow's reach (fast yaw, dropped frames) start the flow near the answer
-        if self._window is None or self._window.shape != prev.shape:
-            self._window = cv2.createHanningWindow((prev.shape[1], prev.shape[0]), cv2.CV_32F)
-        (dx, dy), _ = cv2.phaseCorrelate(prev.astype(np.float32), cur.astype(np.float32), self._window)
-        guess = (p0 + np.array([dx, dy], dtype=np.float32)).astype(np.float32)
+        # (at half the working size: the guess only has to land within the flow's reach)
+        prev_half, cur_half = cv2.pyrDown(prev), cv2.pyrDown(cur)
+        if self._window is None or self._window.shape != prev_half.shape:
+            self._window = cv2.createHanningWindow((prev_half.shape[1], prev_half.shape[0]), cv2.CV_32F)
+        (dx, dy), _ = cv2.phaseCorrelate(prev_half.astype(np.float32), cur_half.astype(np.float32), self._window)
+        guess = (p0 + 2.0 * np.array([dx, dy], dtype=np.float32)).astype(np.float32)
         p1, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, guess, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
         if p1 is None:
             return None
