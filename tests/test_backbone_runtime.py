@@ -159,3 +159,9 @@ def test_trackers_of_one_process_share_one_backbone_runner(tmp_path):
     del a, b
     gc.collect()
     assert len(tracker_mod._SHARED_RUNNERS) == before - 1
+    # the most recent one outlives its tracker, for the next one (eval: one tracker per sequence)
+    kept = c.backbone
+    del c
+    gc.collect()
+    d = load_tracker("comet-lite0", use_iou_net=False, backbone_backend="torch", backbone_max_batch=4)
+    assert d.backbone is kept

@@ -220,6 +220,9 @@ def backbone_runner(backbone: Any, cfg: TrackerConfig, device: torch.device) -> 
 # Backbone runners shared by the trackers of one process, while any of them is alive (load_tracker).
 _SHARED_RUNNERS: "weakref.WeakValueDictionary[tuple, Any]" = weakref.WeakValueDictionary()
 _SHARED_LOCK = threading.Lock()
+# ... and the most recently requested one, kept alive between trackers: a benchmark builds one tracker
+# per sequence, one after the other, and must not rebuild the backbone's sessions for every sequence.
+_LAST_RUNNER: Any = None
 
 
 def shared_backbone_runner(name: str, weights: Any, cfg: TrackerConfig, device: torch.device) -> Any:
@@ -228,7 +231,9 @@ def shared_backbone_runner(name: str, weights: Any, cfg: TrackerConfig, device: 
     The backbone is frozen, so every tracker can run the same module and the same ONNX Runtime
     sessions (which are thread-safe); a second tracker then costs its own state only, not another
     copy of the backbone, its exported graphs and their memory arenas. Weights given as anything
-    but a file path or ``"bundled"`` are not shared. The runner is freed with its last tracker.
+    but a file path or ``"bundled"`` are not shared. The runner is freed with its last tracker, unless
+    it is the most recently requested one, which stays for the next tracker (one per sequence in
+    ``eval``: the sessions are built once per process, not once per sequence).
     """
     from ..models.backbones import build_backbone
 
@@ -239,12 +244,15 @@ def shared_backbone_runner(name: str, weights: Any, cfg: TrackerConfig, device: 
                cfg.min_image_sample_size, cfg.max_image_sample_size, cfg.feature_size_odd)
     else:
         key = None
+    global _LAST_RUNNER
     with _SHARED_LOCK:
         runner = _SHARED_RUNNERS.get(key) if key is not None else None
         if runner is None:
             runner = backbone_runner(build_backbone(name, weights=weights), cfg, device)
             if key is not None:
                 _SHARED_RUNNERS[key] = runner
+        if key is not None:
+            _LAST_RUNNER = runner
     return runner
 
 
