@@ -103,3 +103,55 @@ def test_the_tracker_follows_a_still_target_through_large_camera_jumps():
     assert np.median(errors[True]) < 3.0 and np.mean(errors[True] < 10) >= 0.95, errors[True]
     print({k: np.round(v, 1).tolist() for k, v in errors.items()})
     assert np.mean(errors[True]) < np.mean(errors[False])
+
+
+def _hide_and_move_clip(n: int = 45, lookalike: bool = False):
+    """A textured target tracked for 10 frames, hidden for 20, then back 380 px away (beyond any
+    local search). With ``lookalike`` it never comes back; a same-coloured patch with another
+    texture appears there instead."""
+    scene = _scene(3)
+    rng = np.random.default_rng(0)
+    tex = rng.integers(0, 255, (14, 14, 3), dtype=np.uint8)
+    tex[3:11, 3:11] = (250, 40, 40)
+    other = rng.integers(0, 255, (14, 14, 3), dtype=np.uint8)
+    other[3:11, 3:11] = (250, 40, 40)
+    base = _view(scene, _sim(-W / 2, -H / 2))
+    frames, where = [], []
+    for i in range(n):
+        f = base.copy()
+        p = (100 + 2 * i, 100) if i < 10 else (None if i < 30 else (480 + (i - 30), 250))
+        if p is not None:
+            f[p[1]:p[1] + 14, p[0]:p[0] + 14] = other if (lookalike and i >= 30) else tex
+        frames.append(f)
+        where.append(None if (p is None or (lookalike and i >= 30)) else p)
+    return frames, where
+
+
+def _run(frames, **cfg):
+    from comet_tracker.models.backbones import build_backbone
+    from comet_tracker.track.tracker import Tracker, TrackerConfig
+
+    t = Tracker(build_backbone("efficientnet_lite0"), None, TrackerConfig(use_iou_net=False, seed=0, **cfg))
+    t.initialize(frames[0], [100, 100, 14, 14])
+    return [t.track(f) for f in frames[1:]]
+
+
+def test_redetection_reacquires_a_target_that_reappears_far_away():
+    frames, where = _hide_and_move_clip()
+    outs = {on: _run(frames, redetection=on) for on in (False, True)}
+    for on, out in outs.items():
+        assert all(o.state == "lost" for o in out[14:28]), [o.state for o in out]  # hidden: lost either way
+    found = [i + 1 for i, o in enumerate(outs[True]) if where[i + 1] is not None and i + 1 >= 30
+             and np.hypot(*(o.box[:2] - where[i + 1])) < 5]
+    assert found and found[0] <= 32  # re-acquired within two frames of its return
+    assert outs[True][found[0] - 1].state == "uncertain"  # the jump itself is reported as uncertain
+    assert all(np.hypot(*(o.box[:2] - where[i + 31])) < 5 for i, o in enumerate(outs[True][30:]))
+    # the paper's local search never finds it again
+    assert all(np.hypot(*(o.box[:2] - where[i + 31])) > 100 for i, o in enumerate(outs[False][30:]))
+
+
+def test_redetection_does_not_jump_to_a_lookalike():
+    frames, _ = _hide_and_move_clip(lookalike=True)
+    out = _run(frames, redetection=True)
+    assert all(o.state == "lost" for o in out[29:]), [(o.state, o.score) for o in out[29:]]
+    assert all(np.hypot(*(o.box[:2] - [480, 250])) > 100 for o in out[29:])

@@ -202,6 +202,14 @@ class TrackerConfig:
             ``False`` is the paper's behaviour.
         cmc_max_side, cmc_max_corners, cmc_min_inliers: the estimator's working size (longer side,
             px), the number of corners followed, and the RANSAC inliers it needs to trust a frame.
+        redetection: once the target has been lost for ``redetect_after`` frames, search the rest of
+            the frame too: search-region tiles at the target's scale, nearest first, growing to the
+            whole frame, ``redetect_tiles_per_frame`` of them per lost frame (each costs one backbone
+            pass and one classifier scoring). A candidate is taken only when the classifier scores it
+            at least ``redetect_min_score`` and, with an IoU head, the head predicts an IoU of at
+            least ``redetect_min_iou`` for the target's box there (look-alikes abound in aerial
+            video); the tracker then jumps to it and reports ``uncertain`` for that frame.
+            ``False`` is the paper's behaviour (a local search only).
 
     Runtime (how the same computation is executed; none changes the algorithm)
         backbone_backend: ``"auto"`` (ONNX Runtime on CPU when it works), ``"onnx"`` or ``"torch"``.
@@ -323,6 +331,11 @@ class TrackerConfig:
     cmc_max_side: int = 256
     cmc_max_corners: int = 80
     cmc_min_inliers: int = 12
+    redetection: bool = False
+    redetect_after: int = 5
+    redetect_tiles_per_frame: int = 2
+    redetect_min_score: float = 0.6
+    redetect_min_iou: float = 0.6
     # -- runtime
     backbone_backend: Literal["auto", "onnx", "torch"] = "auto"
     backbone_threads: Optional[int] = None
@@ -390,6 +403,12 @@ class TrackerConfig:
         _count("cmc_max_side", self.cmc_max_side, minimum=32)
         _count("cmc_max_corners", self.cmc_max_corners, minimum=4)
         _count("cmc_min_inliers", self.cmc_min_inliers, minimum=3)
+        _count("redetect_after", self.redetect_after, minimum=1)
+        _count("redetect_tiles_per_frame", self.redetect_tiles_per_frame, minimum=1)
+        for name in ("redetect_min_score", "redetect_min_iou"):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and 0.0 <= v <= 1.0):
+                raise ConfigError(f"{name}: expected a value in [0, 1], got {getattr(self, name)!r}")
         if not (0.0 < self.size_update_rate <= 1.0):
             raise ConfigError(f"size_update_rate: expected a value in (0, 1], got {self.size_update_rate!r}")
         if not (0.0 <= self.size_update_margin < 1.0):

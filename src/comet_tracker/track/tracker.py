@@ -48,6 +48,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping, NamedTuple, Optional, Union
 
+import cv2
 import numpy as np
 import torch
 from torch import Tensor
@@ -468,6 +469,7 @@ class Tracker:
         self._score_filter: Optional[Tensor] = None  # the filter this frame is scored with
         self.timings = StageTimings(self.device)
         self.debug_info: dict[str, Any] = {}
+        self._redetect_template: Optional[np.ndarray] = None  # the first frame's target (redetection)
         self._camera_motion: Optional[CameraMotionEstimator] = None  # camera_motion_compensation
         self.camera_motion: Optional[MotionEstimate] = None  # the last frame's accepted estimate
         self._initialized = False
@@ -618,6 +620,12 @@ class Tracker:
             self.gen.manual_seed(cfg.seed if cfg.seed is not None else int(torch.randint(0, 2**62, (1,)).item()))
             self._camera_motion = None
             self.camera_motion = None
+            self._redetect_template: Optional[np.ndarray] = None
+            if cfg.redetection:
+                x0, y0 = int(math.floor(max(box[0], 0))), int(math.floor(max(box[1], 0)))
+                x1, y1 = int(math.ceil(min(box[0] + box[2], W))), int(math.ceil(min(box[1] + box[3], H)))
+                if x1 - x0 >= 3 and y1 - y0 >= 3:
+                    self._redetect_template = img[y0:y1, x0:x1].copy()
             if cfg.camera_motion_compensation:
                 self._camera_motion = CameraMotionEstimator(
                     max_side=cfg.cmc_max_side, max_corners=cfg.cmc_max_corners, min_inliers=cfg.cmc_min_inliers)
@@ -799,8 +807,18 @@ class Tracker:
             if test_future is not None:
                 test_future.exception()
         score = float(loc.score) if math.isfinite(loc.score) else 0.0
+        box_out = self._motion_update(flag, pos_before)
+        state = STATE_OF_FLAG[flag]
+        if flag == "not_found" and cfg.redetection and self.lost_frames >= cfg.redetect_after:
+            with tm.stage("classifier"), torch.no_grad(), _torch_threads(cfg.small_op_threads):
+                found = self._redetect(img)
+            if found is not None:
+                self.pos, score = found
+                self.lost_frames = 0
+                self._held_box = None
+                box_out, state = self._output_box(), "uncertain"
         self.last_score = score
-        out = TrackOutput(self._motion_update(flag, pos_before), score, STATE_OF_FLAG[flag])
+        out = TrackOutput(box_out, score, state)
         if cfg.debug:
             self.debug_info = {"frame": self.frame_num, "flag": flag, "localization": loc, "refinement": refined}
         elapsed = time.perf_counter() - t_start
@@ -811,6 +829,69 @@ class Tracker:
         tm.total_cpu_seconds += cpu
         tm.cpu_seconds["other"] += max(0.0, cpu - (tm.staged_seconds(cpu=True) - staged_cpu_before))
         return out
+
+    def _redetect(self, img: np.ndarray) -> Optional[tuple[np.ndarray, float]]:
+        """Coarse-to-fine search of the whole frame (``redetection``, config docstring).
+
+        Coarse: normalised cross-correlation of the first frame's target patch (resized to the
+        current target size) over the whole frame, which costs milliseconds where classifier tiles
+        at the target's magnification would take hundreds of backbone passes for a small target.
+        Fine: at the ``redetect_tiles_per_frame`` best peaks away from the lost position, a search
+        crop through the backbone, the online classifier and (when there is one) the IoU head, all
+        of which must accept the candidate. Returns the confirmed ``(position, classifier score)``.
+        """
+        cfg = self.config
+        tmpl = self._redetect_template
+        if tmpl is None:
+            return None
+        W, H = self.image_wh
+        side = float(self.crop_size * self.target_scale)
+        # peaks of the template at its own size and at the current target size (the size estimate
+        # may have drifted during the loss), best first, away from the lost position
+        peaks: list[tuple[float, np.ndarray]] = []
+        sizes = {(tmpl.shape[1], tmpl.shape[0]), tuple(max(3, int(round(v))) for v in self.target_sz)}
+        for w, h in sorted(sizes):
+            if w >= W or h >= H:
+                continue
+            patch = tmpl if (w, h) == (tmpl.shape[1], tmpl.shape[0]) else cv2.resize(tmpl, (w, h), interpolation=cv2.INTER_LINEAR)
+            response = np.nan_to_num(cv2.matchTemplate(img, patch, cv2.TM_CCOEFF_NORMED), nan=-1.0)
+            lx, ly = int(round(self.pos[0] - w / 2)), int(round(self.pos[1] - h / 2))
+            r = int(side / 4)  # the lost position is searched by the normal pass every frame
+            response[max(0, ly - r):max(0, ly + r + 1), max(0, lx - r):max(0, lx + r + 1)] = -1.0
+            for _ in range(cfg.redetect_tiles_per_frame):
+                py, px = divmod(int(np.argmax(response)), response.shape[1])
+                if response[py, px] <= 0.0:
+                    break
+                peaks.append((float(response[py, px]), np.array([px + w / 2.0, py + h / 2.0])))
+                nms = max(w, h)  # the next peak is another place, not the same one
+                response[max(0, py - nms):py + nms + 1, max(0, px - nms):px + nms + 1] = -1.0
+        peaks.sort(key=lambda t: -t[0])
+        chosen: list[np.ndarray] = []
+        for _, c in peaks:
+            if all(np.hypot(*(c - o)) > side / 4 for o in chosen):
+                chosen.append(c)
+            if len(chosen) == cfg.redetect_tiles_per_frame:
+                break
+        clf = self.classifier
+        best: Optional[tuple[np.ndarray, float]] = None
+        tsz_crop = tuple(self.target_sz / self.target_scale)
+        for centre in chosen:
+            T = CropTransform((float(centre[0]), float(centre[1])), side, int(self.crop_size))
+            feats = self.backbone.features(self._to_tensor(sample_crop(img, T)[None]))
+            z = clf.project(clf.prepare(feats[cfg.classifier_feature]))
+            loc = clf.localize(clf.scores(z, self._score_filter), tsz_crop, self.crop_size)
+            if loc.flag == "not_found" or not (loc.score >= cfg.redetect_min_score):
+                continue
+            pos = centre + np.asarray(loc.displacement, dtype=np.float64) * self.target_scale
+            if self.head is not None:
+                box = np.concatenate([pos - self.target_sz / 2.0, self.target_sz])
+                b = torch.tensor(T.box_to_crop(box), dtype=torch.float32, device=self.device).reshape(1, 4)
+                iou, _ = self.refinement_predictor(self._test_features(feats))(b)
+                if predicted_iou(float(iou.reshape(-1)[0])) < cfg.redetect_min_iou:
+                    continue
+            if best is None or loc.score > best[1]:
+                best = (self._clamp_position(pos), float(loc.score))
+        return best
 
     def _compensate_camera_motion(self, img: np.ndarray) -> None:
         """Move the search centre (and a lost target's held box) with the camera (config docstring)."""
