@@ -29,11 +29,12 @@ import re
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, NamedTuple, Optional
+from typing import Iterable, Optional
 
 import numpy as np
 
 from ..files import atomic_write_text
+from ..protocol import TrackOutput  # re-exported: the peers and the runner use it from here
 
 __all__ = [
     "TrackOutput",
@@ -55,21 +56,6 @@ __all__ = [
     "find_results",
     "expected_result_paths",
 ]
-
-try:  # the tracker protocol's output type lives with the COMET tracker; reuse it when importable
-    from ..track.tracker import TrackOutput  # type: ignore[attr-defined]
-except ImportError:  # pragma: no cover - the COMET stack is absent or broken; peers must still work
-    # A field-compatible stand-in: the runner reads outputs by attribute (box, score, state), so
-    # results of either type are handled alike.
-    class TrackOutput(NamedTuple):  # type: ignore[no-redef]
-        """One frame's tracker output: ``box`` float xywh, ``score`` confidence, ``state``.
-
-        ``state`` is ``"tracked"``, ``"uncertain"`` or ``"lost"`` (architecture.md's protocol).
-        """
-
-        box: np.ndarray
-        score: float
-        state: str
 
 
 class ResultFileWarning(UserWarning):

@@ -327,6 +327,7 @@ class TrackerConfig:
     lost_motion_model: Literal["none", "constant_velocity"] = "none"
     velocity_momentum: float = 0.2
     max_extrapolation_frames: int = 15
+    # -- drone video: camera motion and re-detection (beyond the paper)
     camera_motion_compensation: bool = False
     cmc_max_side: int = 256
     cmc_max_corners: int = 80

@@ -46,7 +46,7 @@ from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable, Iterator, Mapping, NamedTuple, Optional, Union
+from typing import Any, Callable, Iterator, Mapping, Optional, Union
 
 import cv2
 import numpy as np
@@ -56,6 +56,7 @@ from torch import Tensor
 from ..config import ConfigError
 from ..data.sequence import to_rgb
 from ..geometry import CropTransform, as_box, sample_crop
+from ..protocol import TrackOutput
 from .camera_motion import CameraMotionEstimator, MotionEstimate, apply_motion
 from .classifier import Localization, OnlineClassifier, augmented_crops
 from .config import TrackerConfig, round_crop_size, tracker_config_from_dict
@@ -80,19 +81,6 @@ PathLike = Union[str, "os.PathLike[str]"]
 STATE_OF_FLAG = {"normal": "tracked", "hard_negative": "tracked", "uncertain": "uncertain", "not_found": "lost"}
 
 
-class TrackOutput(NamedTuple):
-    """One frame's result.
-
-    Attributes:
-        box: ``(4,)`` float64 xywh in image pixels, finite, inside the image, w and h >= 1.
-        score: the classifier's peak response (about 1 on a confident match; below
-            ``target_not_found_threshold`` (0.25) when the target is lost).
-        state: ``"tracked"``, ``"uncertain"`` or ``"lost"``.
-    """
-
-    box: np.ndarray
-    score: float
-    state: str
 
 
 class StageTimings:
