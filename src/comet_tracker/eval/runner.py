@@ -110,10 +110,6 @@ class TrackerSpec:
         return load_tracker(self.name, device=self.device, **dict(self.overrides))
 
 
-def _looks_like_path(name: str) -> bool:
-    return "/" in name or os.sep in name or Path(name).suffix in (".safetensors", ".pt", ".pth", ".json", ".toml")
-
-
 def resolve_tracker(
     tracker: str,
     model: Optional[str] = None,
@@ -129,7 +125,9 @@ def resolve_tracker(
             raise ValueError(f"--model applies to COMET-family trackers, not to the OpenCV tracker {key!r}")
         spec = TrackerSpec("peer", key.lower(), device, str(peer_models) if peer_models else None)
         return key.lower(), spec
-    name = Path(key).stem if _looks_like_path(key) else key
+    from ..models.zoo import looks_like_path
+
+    name = Path(key).stem if looks_like_path(key) else key
     name = re.sub(r"[^A-Za-z0-9_.+-]", "_", name) or "tracker"
     return name, TrackerSpec("comet", model or key, device)
 

@@ -18,7 +18,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Optional
 
-__all__ = ["ZooEntry", "ResolvedModel", "ZOO", "ALIASES", "list_models", "get_entry", "resolve", "bundled_weight_path"]
+__all__ = [
+    "ZooEntry", "ResolvedModel", "ZOO", "ALIASES", "list_models", "get_entry", "resolve", "bundled_weight_path",
+    "looks_like_path", "CHECKPOINT_SUFFIXES",
+]
 
 _WEIGHTS_PACKAGE = "comet_tracker"
 _WEIGHTS_DIR = "weights"
@@ -138,6 +141,17 @@ ZOO: dict[str, ZooEntry] = {
 
 #: Short names accepted by ``load_tracker`` and ``eval --tracker``.
 ALIASES: dict[str, str] = {"atom": "atom-lite0"}
+
+
+CHECKPOINT_SUFFIXES = (".safetensors", ".pt", ".pth")
+
+
+def looks_like_path(name: str) -> bool:
+    """Whether a ``--model`` / ``--tracker`` value names a checkpoint file rather than a zoo entry:
+    it contains a path separator, ends in a checkpoint suffix, or is an existing file."""
+    text = os.fspath(name)
+    seps = [os.sep] + ([os.altsep] if os.altsep else []) + ["/"]
+    return any(sep in text for sep in seps) or text.endswith(CHECKPOINT_SUFFIXES) or Path(text).is_file()
 
 
 def list_models() -> list[str]:

@@ -458,6 +458,7 @@ class Tracker:
         self.timings = StageTimings(self.device)
         self.debug_info: dict[str, Any] = {}
         self._redetect_template: Optional[np.ndarray] = None  # the first frame's target (redetection)
+        self.image_wh: tuple[int, int] = (0, 0)  # the sequence's frame size (width, height), set by initialize
         self._camera_motion: Optional[CameraMotionEstimator] = None  # camera_motion_compensation
         self.camera_motion: Optional[MotionEstimate] = None  # the last frame's accepted estimate
         self._initialized = False
@@ -534,14 +535,18 @@ class Tracker:
             t = t / 255.0
         return t.clamp_(0.0, 1.0)
 
-    def _check_image(self, image: Any, first: bool) -> np.ndarray:
+    @staticmethod
+    def _as_rgb(image: Any) -> np.ndarray:
+        """``image`` as RGB uint8, or a ``ValueError`` saying what it is instead."""
         if not isinstance(image, np.ndarray):
             raise ValueError(f"image: expected an RGB or grayscale uint8 numpy array, got {type(image).__name__}")
-        img = to_rgb(image, "image")
+        return to_rgb(image, "image")
+
+    def _check_image(self, image: Any) -> np.ndarray:
+        """A frame of the current sequence as RGB uint8: the first frame's size, or a ``ValueError``."""
+        img = self._as_rgb(image)
         size = (img.shape[1], img.shape[0])
-        if first:
-            self.image_wh = size
-        elif size != self.image_wh:
+        if size != self.image_wh:
             raise ValueError(
                 f"image: frame size {size[0]}x{size[1]} differs from the first frame's "
                 f"{self.image_wh[0]}x{self.image_wh[1]}; call initialize() again for a new sequence"
@@ -598,7 +603,8 @@ class Tracker:
         cfg = self.config
         stages = self.timings.init_stages
         with self.timings.stage("crop", stages):
-            img = self._check_image(image, first=True)
+            img = self._as_rgb(image)
+            self.image_wh = (img.shape[1], img.shape[0])
             box = as_box(box_xywh, "box_xywh")
             W, H = self.image_wh
             if box[0] >= W or box[1] >= H or box[0] + box[2] <= 0 or box[1] + box[3] <= 0:
@@ -724,7 +730,7 @@ class Tracker:
         test_future: Optional[Future] = None
         try:
             with tm.stage("crop"), _torch_threads(cfg.small_op_threads):
-                img = self._check_image(image, first=False)
+                img = self._check_image(image)
                 if self._deferred is not None:
                     # the previous frame's memory update and filter CG, next to this frame's crop and
                     # backbone (and, with filter_update_delay, the next frames too)
@@ -1002,10 +1008,6 @@ class Tracker:
 # --------------------------------------------------------------------------------------------------
 # loading
 # --------------------------------------------------------------------------------------------------
-def _looks_like_path(name: str) -> bool:
-    return name.endswith(".safetensors") or os.sep in name or (os.altsep is not None and os.altsep in name) or Path(name).is_file()
-
-
 def check_overrides(overrides: Mapping[str, Any], flag: str = "overrides") -> None:
     """Raise ``ValueError`` (naming ``flag``) for overrides no :class:`TrackerConfig` accepts, before
     any model is loaded: unknown names and invalid values alike."""
@@ -1059,7 +1061,7 @@ def load_tracker(
     entry = None
     head_path: Optional[Path] = None
     sha: Optional[str] = None
-    if _looks_like_path(name):
+    if zoo.looks_like_path(name):
         head_path = Path(name).expanduser()
         if not head_path.is_file():
             raise FileNotFoundError(f"model: head checkpoint not found: {head_path}")
