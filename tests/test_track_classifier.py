@@ -12,7 +12,7 @@ from comet_tracker.config import replace
 from comet_tracker.track.classifier import (
     OnlineClassifier,
     SpectralCorrelator,
-    activation,
+    score_activation,
     apply_filter,
     augmented_crops,
     bicubic_upsample,
@@ -35,13 +35,13 @@ def make_classifier(cfg: TrackerConfig | None = None, channels: int = 16, seed: 
 # elementary operations
 # --------------------------------------------------------------------------------------------------
 def test_mlu_activation():
-    mlu = activation("mlu", 0.05)
+    mlu = score_activation("mlu", 0.05)
     x = torch.tensor([-1.0, -0.05, 0.0, 0.3])
     expected = torch.where(x >= 0, x, 0.05 * (torch.exp(x / 0.05) - 1))
     torch.testing.assert_close(mlu(x), expected)
-    assert activation("none", 0)(x) is x
+    assert score_activation("none", 0)(x) is x
     with pytest.raises(ValueError, match="activation"):
-        activation("tanh", 1.0)
+        score_activation("tanh", 1.0)
 
 
 def test_power_normalisation_gives_unit_rms_per_sample():

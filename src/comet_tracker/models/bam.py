@@ -21,7 +21,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from .msaf import activation
+from .msaf import relu_module
 
 __all__ = ["BAM", "ChannelGate", "SpatialGate"]
 
@@ -42,7 +42,7 @@ class ChannelGate(nn.Module):
         self.mlp = nn.Sequential(
             nn.Conv2d(channels, hidden, 1),
             nn.BatchNorm2d(hidden),
-            activation(slope),
+            relu_module(slope),
             nn.Conv2d(hidden, channels, 1),
             nn.BatchNorm2d(channels),
         )
@@ -63,12 +63,12 @@ class SpatialGate(nn.Module):
         if num_dilated < 1:
             raise ValueError(f"bam_dilated_convs: expected >= 1, got {num_dilated}")
         hidden = _hidden(channels, reduction)
-        layers: list[nn.Module] = [nn.Conv2d(channels, hidden, 1), nn.BatchNorm2d(hidden), activation(slope)]
+        layers: list[nn.Module] = [nn.Conv2d(channels, hidden, 1), nn.BatchNorm2d(hidden), relu_module(slope)]
         for _ in range(num_dilated):
             layers += [
                 nn.Conv2d(hidden, hidden, 3, padding=dilation, dilation=dilation),
                 nn.BatchNorm2d(hidden),
-                activation(slope),
+                relu_module(slope),
             ]
         layers += [nn.Conv2d(hidden, 1, 1), nn.BatchNorm2d(1)]
         self.body = nn.Sequential(*layers)

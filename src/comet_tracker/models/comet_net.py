@@ -38,7 +38,7 @@ from ..geometry import xywh_to_xyxy
 from ..ops import prroi_pool2d_grouped
 from .backbones import backbone_spec
 from .bam import BAM
-from .msaf import MSAF, ConvBNAct, activation
+from .msaf import MSAF, ConvBNAct, relu_module
 
 if TYPE_CHECKING:  # pragma: no cover
     from .box_gradients import BoxGradientHead
@@ -268,7 +268,7 @@ class LinearBlock(nn.Module):
         super().__init__()
         self.linear = nn.Linear(in_features, out_features, bias=True)
         self.bn = nn.BatchNorm1d(out_features)
-        self.act = activation(slope)
+        self.act = relu_module(slope)
 
     def forward(self, x: Tensor) -> Tensor:
         return self.act(self.bn(self.linear(x.flatten(1))))

@@ -24,13 +24,13 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-__all__ = ["ConvBNAct", "BoxAverage3x3", "InceptionBlock", "SemanticPath", "MSAF", "FUSIONS", "activation"]
+__all__ = ["ConvBNAct", "BoxAverage3x3", "InceptionBlock", "SemanticPath", "MSAF", "FUSIONS", "relu_module"]
 
 Fusion = Literal["add", "mul", "concat"]
 FUSIONS: tuple[str, ...] = ("add", "mul", "concat")
 
 
-def activation(slope: float) -> nn.Module:
+def relu_module(slope: float) -> nn.Module:
     """LeakyReLU with negative ``slope``; a slope of 0 is a plain ReLU (the ATOM variant)."""
     if slope == 0.0:
         return nn.ReLU(inplace=True)
@@ -58,7 +58,7 @@ class ConvBNAct(nn.Sequential):
         super().__init__(
             nn.Conv2d(in_channels, out_channels, (kh, kw), padding=padding, dilation=dilation, bias=True),
             nn.BatchNorm2d(out_channels),
-            activation(slope),
+            relu_module(slope),
         )
 
 
@@ -129,7 +129,7 @@ class SemanticPath(nn.Module):
             channels, channels, 3, stride=2, padding=1, output_padding=1, dilation=1, bias=True
         )
         self.bn = nn.BatchNorm2d(channels)
-        self.act = activation(slope)
+        self.act = relu_module(slope)
         self.out_channels = channels
 
     def forward(self, x: Tensor) -> Tensor:

@@ -49,7 +49,7 @@ __all__ = [
     "Flag",
     "Localization",
     "OnlineClassifier",
-    "activation",
+    "score_activation",
     "normalize_features",
     "apply_filter",
     "SpectralCorrelator",
@@ -68,7 +68,7 @@ Flag = Literal["normal", "hard_negative", "uncertain", "not_found"]
 # --------------------------------------------------------------------------------------------------
 # elementary operations
 # --------------------------------------------------------------------------------------------------
-def activation(name: str, alpha: float) -> Callable[[Tensor], Tensor]:
+def score_activation(name: str, alpha: float) -> Callable[[Tensor], Tensor]:
     """Pointwise activation by name: ``none``, ``relu``, ``elu`` (alpha) or ATOM's ``mlu``.
 
     ``mlu(r) = r`` for ``r >= 0`` and ``alpha * (exp(r/alpha) - 1)`` below: a smooth, bounded-below
@@ -454,8 +454,8 @@ class OnlineClassifier:
             (self.W - 1) / 2 + 0.5 * ((kw + 1) % 2),
         )
         self.correlator = SpectralCorrelator((self.H, self.W), self.kernel_size)
-        self.response_act = activation(config.response_activation, config.response_activation_alpha)
-        self.projection_act = activation(config.projection_activation, config.projection_activation_alpha)
+        self.response_act = score_activation(config.response_activation, config.response_activation_alpha)
+        self.projection_act = score_activation(config.projection_activation, config.projection_activation_alpha)
         self.feature_window = cosine_window((self.H, self.W), self.device) if config.feature_window else None
         self.output_window = cosine_window((self.H, self.W), self.device) if config.window_output else None
         self.sigma = 0.0
