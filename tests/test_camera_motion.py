@@ -128,10 +128,11 @@ def _hide_and_move_clip(n: int = 45, lookalike: bool = False):
 
 
 def _run(frames, **cfg):
-    from comet_tracker.models.backbones import build_backbone
-    from comet_tracker.track.tracker import Tracker, TrackerConfig
+    """The shipped model: its IoU head confirms re-detections (the classifier alone cannot tell a
+    look-alike from the target as well)."""
+    from comet_tracker import load_tracker
 
-    t = Tracker(build_backbone("efficientnet_lite0"), None, TrackerConfig(use_iou_net=False, seed=0, **cfg))
+    t = load_tracker("comet-lite0", seed=0, **cfg)
     t.initialize(frames[0], [100, 100, 14, 14])
     return [t.track(f) for f in frames[1:]]
 

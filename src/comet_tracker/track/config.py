@@ -335,7 +335,7 @@ class TrackerConfig:
     redetection: bool = False
     redetect_after: int = 5
     redetect_tiles_per_frame: int = 2
-    redetect_min_score: float = 0.6
+    redetect_min_score: float = 0.35
     redetect_min_iou: float = 0.6
     # -- runtime
     backbone_backend: Literal["auto", "onnx", "torch"] = "auto"

@@ -344,6 +344,7 @@ def safeguarded_size(old: np.ndarray, refined: np.ndarray, score: float, cfg: Tr
 
 
 MIN_INIT_SIZE = 1.0  # px: a smaller target box has no pixels to learn from
+_RECENT_TEMPLATE_EVERY = 10  # frames between refreshes of the re-detection's recent template
 
 
 def init_box_in_image(box: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -457,7 +458,8 @@ class Tracker:
         self._score_filter: Optional[Tensor] = None  # the filter this frame is scored with
         self.timings = StageTimings(self.device)
         self.debug_info: dict[str, Any] = {}
-        self._redetect_template: Optional[np.ndarray] = None  # the first frame's target (redetection)
+        self._redetect_template: Optional[np.ndarray] = None  # the first frame's target, grey (redetection)
+        self._recent_template: Optional[np.ndarray] = None  # the latest confidently tracked look of it
         self.image_wh: tuple[int, int] = (0, 0)  # the sequence's frame size (width, height), set by initialize
         self._camera_motion: Optional[CameraMotionEstimator] = None  # camera_motion_compensation
         self.camera_motion: Optional[MotionEstimate] = None  # the last frame's accepted estimate
@@ -614,12 +616,8 @@ class Tracker:
             self.gen.manual_seed(cfg.seed if cfg.seed is not None else int(torch.randint(0, 2**62, (1,)).item()))
             self._camera_motion = None
             self.camera_motion = None
-            self._redetect_template: Optional[np.ndarray] = None
-            if cfg.redetection:
-                x0, y0 = int(math.floor(max(box[0], 0))), int(math.floor(max(box[1], 0)))
-                x1, y1 = int(math.ceil(min(box[0] + box[2], W))), int(math.ceil(min(box[1] + box[3], H)))
-                if x1 - x0 >= 3 and y1 - y0 >= 3:
-                    self._redetect_template = img[y0:y1, x0:x1].copy()
+            self._redetect_template = self._grey_patch(img, box) if cfg.redetection else None
+            self._recent_template = None
             if cfg.camera_motion_compensation:
                 self._camera_motion = CameraMotionEstimator(
                     max_side=cfg.cmc_max_side, max_corners=cfg.cmc_max_corners, min_inliers=cfg.cmc_min_inliers)
@@ -811,6 +809,9 @@ class Tracker:
                 self.lost_frames = 0
                 self._held_box = None
                 box_out, state = self._output_box(), "uncertain"
+        elif (cfg.redetection and state == "tracked" and score >= cfg.redetect_min_score
+              and self.frame_num % _RECENT_TEMPLATE_EVERY == 0):
+            self._recent_template = self._grey_patch(img, box_out)
         self.last_score = score
         out = TrackOutput(box_out, score, state)
         if cfg.debug:
@@ -824,40 +825,62 @@ class Tracker:
         tm.cpu_seconds["other"] += max(0.0, cpu - (tm.staged_seconds(cpu=True) - staged_cpu_before))
         return out
 
+    @staticmethod
+    def _grey_patch(img: np.ndarray, box: np.ndarray) -> Optional[np.ndarray]:
+        """The grey pixels of ``box`` (xywh) inside ``img``, or None when fewer than 3 x 3 remain."""
+        H, W = img.shape[:2]
+        x0, y0 = int(math.floor(max(box[0], 0))), int(math.floor(max(box[1], 0)))
+        x1, y1 = int(math.ceil(min(box[0] + box[2], W))), int(math.ceil(min(box[1] + box[3], H)))
+        if x1 - x0 < 3 or y1 - y0 < 3:
+            return None
+        return cv2.cvtColor(np.ascontiguousarray(img[y0:y1, x0:x1]), cv2.COLOR_RGB2GRAY)
+
     def _redetect(self, img: np.ndarray) -> Optional[tuple[np.ndarray, float]]:
         """Coarse-to-fine search of the whole frame (``redetection``, config docstring).
 
-        Coarse: normalised cross-correlation of the first frame's target patch (resized to the
-        current target size) over the whole frame, which costs milliseconds where classifier tiles
-        at the target's magnification would take hundreds of backbone passes for a small target.
+        Coarse: normalised cross-correlation over the whole (grey, downscaled) frame of the first
+        frame's target, at its own and at the current size, and of its latest confidently tracked
+        look (refreshed every 10 tracked frames), which costs milliseconds where classifier tiles at
+        the target's magnification would take hundreds of backbone passes for a small target.
         Fine: at the ``redetect_tiles_per_frame`` best peaks away from the lost position, a search
         crop through the backbone, the online classifier and (when there is one) the IoU head, all
         of which must accept the candidate. Returns the confirmed ``(position, classifier score)``.
         """
         cfg = self.config
-        tmpl = self._redetect_template
-        if tmpl is None:
+        if self._redetect_template is None:
             return None
         W, H = self.image_wh
         side = float(self.crop_size * self.target_scale)
-        # peaks of the template at its own size and at the current target size (the size estimate
-        # may have drifted during the loss), best first, away from the lost position
+        cur = tuple(max(3, int(round(v))) for v in self.target_sz)
+        # (grey template, its size in the frame): the first frame's target at its own size and at the
+        # current size (the size estimate may have moved), and the latest confidently tracked look
+        jobs = [(self._redetect_template, self._redetect_template.shape[::-1])]
+        if abs(math.log(cur[0] * cur[1] / float(self._redetect_template.size))) > 0.3:
+            jobs.append((self._redetect_template, cur))
+        if self._recent_template is not None:
+            jobs.append((self._recent_template, self._recent_template.shape[::-1]))
+        grey = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
         peaks: list[tuple[float, np.ndarray]] = []
-        sizes = {(tmpl.shape[1], tmpl.shape[0]), tuple(max(3, int(round(v))) for v in self.target_sz)}
-        for w, h in sorted(sizes):
+        for tmpl, (w, h) in jobs:
             if w >= W or h >= H:
                 continue
-            patch = tmpl if (w, h) == (tmpl.shape[1], tmpl.shape[0]) else cv2.resize(tmpl, (w, h), interpolation=cv2.INTER_LINEAR)
-            response = np.nan_to_num(cv2.matchTemplate(img, patch, cv2.TM_CCOEFF_NORMED), nan=-1.0)
-            lx, ly = int(round(self.pos[0] - w / 2)), int(round(self.pos[1] - h / 2))
-            r = int(side / 4)  # the lost position is searched by the normal pass every frame
-            response[max(0, ly - r):max(0, ly + r + 1), max(0, lx - r):max(0, lx + r + 1)] = -1.0
+            # a working scale at which the template's short side is ~6 px (never above full size)
+            sc = min(1.0, max(0.25, 6.0 / min(w, h)))
+            small = grey if sc == 1.0 else cv2.resize(grey, (max(1, round(W * sc)), max(1, round(H * sc))), interpolation=cv2.INTER_AREA)
+            tw, th = max(3, round(w * sc)), max(3, round(h * sc))
+            if tw >= small.shape[1] or th >= small.shape[0]:
+                continue
+            patch = cv2.resize(tmpl, (tw, th), interpolation=cv2.INTER_AREA)
+            response = np.nan_to_num(cv2.matchTemplate(small, patch, cv2.TM_CCOEFF_NORMED), nan=-1.0)
+            lx, ly = (self.pos[0] - w / 2.0) * sc, (self.pos[1] - h / 2.0) * sc
+            r = side / 4.0 * sc  # the lost position is searched by the normal pass every frame
+            response[max(0, int(ly - r)):max(0, int(ly + r) + 1), max(0, int(lx - r)):max(0, int(lx + r) + 1)] = -1.0
             for _ in range(cfg.redetect_tiles_per_frame):
                 py, px = divmod(int(np.argmax(response)), response.shape[1])
                 if response[py, px] <= 0.0:
                     break
-                peaks.append((float(response[py, px]), np.array([px + w / 2.0, py + h / 2.0])))
-                nms = max(w, h)  # the next peak is another place, not the same one
+                peaks.append((float(response[py, px]), np.array([(px + tw / 2.0) / sc, (py + th / 2.0) / sc])))
+                nms = max(tw, th)  # the next peak is another place, not the same one
                 response[max(0, py - nms):py + nms + 1, max(0, px - nms):px + nms + 1] = -1.0
         peaks.sort(key=lambda t: -t[0])
         chosen: list[np.ndarray] = []
