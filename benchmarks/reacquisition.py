@@ -34,6 +34,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dataset", default="folder")
     ap.add_argument("--within", type=int, default=30)
     ap.add_argument("--iou", type=float, default=0.3)
+    ap.add_argument("--plot", type=Path, default=None,
+                    help="also plot IoU per frame of SEQUENCE for every matching folder (PNG)")
+    ap.add_argument("--sequence", default=None, help="the sequence to plot (default: the first)")
     args = ap.parse_args(argv)
 
     from comet_tracker.data import load_dataset
@@ -82,11 +85,58 @@ def main(argv: list[str] | None = None) -> int:
         if episodes:
             rows.append((folder.name, episodes, reacquired / episodes, false / episodes,
                          float(np.median(delays)) if delays else float("nan"), float(np.mean(lost_share)) if lost_share else float("nan")))
+    if args.plot is not None:
+        _plot(args, clean, rows)
     print(f"results {args.results}, root {args.root}; re-acquired = IoU >= {args.iou} within {args.within} frames of the return")
     print("tracker | episodes | re-acquired | false re-acquisitions | frames to re-acquire (median) | hidden frames called lost")
     for name, n, r, f, d, ls in rows:
         print(f"{name} | {n} | {100 * r:.0f} % | {100 * f:.0f} % | {d:.0f} | {100 * ls:.0f} %")
     return 0
+
+
+def _plot(args: argparse.Namespace, clean: list, rows: list) -> None:
+    """IoU per frame (run 1) of one sequence in every folder of ``rows``, the episode shaded."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from comet_tracker.eval.report import sequences_for_results
+    from comet_tracker.eval.results import find_results, read_boxes, read_states, state_path
+    from comet_tracker.files import atomic_open
+    from comet_tracker.geometry import box_iou
+
+    fig = Figure(figsize=(8, 3.2))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    shaded = False
+    for name, *_ in rows:
+        folder = args.results / name
+        seqs = sequences_for_results(folder, clean)
+        seq = next((s for s in seqs if s.name == args.sequence), seqs[0])
+        runs = find_results(folder, seq.name)
+        if not runs:
+            continue
+        boxes = read_boxes(runs[0].boxes)
+        ok = np.isfinite(seq.boxes).all(axis=1)
+        iou = np.full(len(seq), np.nan)
+        iou[ok] = box_iou(boxes[ok], seq.boxes[ok])
+        line, = ax.plot(np.arange(len(seq)), iou, label=name, lw=1.2)
+        sp = state_path(runs[0].boxes)
+        if sp.is_file():
+            states = read_states(sp)[0]
+            lost = [t for t, st in enumerate(states) if st == "lost"]
+            ax.plot(lost, np.full(len(lost), -0.04), "|", color=line.get_color(), ms=6)
+        if not shaded:
+            for kind, (a, b) in seq.extra.get("perturbed_frames", {}).items():
+                ax.axvspan(a, b, color="0.85", lw=0, label=f"{kind} (target hidden)")
+            shaded = True
+        ax.set_title(f"{seq.name}: IoU per frame (ticks below 0: frames reported lost)")
+    ax.set_xlabel("frame")
+    ax.set_ylabel("IoU with the target")
+    ax.set_ylim(-0.08, 1.0)
+    ax.legend(fontsize=7, loc="lower left")
+    with atomic_open(args.plot, "wb") as fh:
+        fig.savefig(fh, format="png", dpi=130, bbox_inches="tight")
+    print(f"wrote {args.plot}")
 
 
 if __name__ == "__main__":

@@ -345,6 +345,7 @@ def safeguarded_size(old: np.ndarray, refined: np.ndarray, score: float, cfg: Tr
 
 MIN_INIT_SIZE = 1.0  # px: a smaller target box has no pixels to learn from
 _RECENT_TEMPLATE_EVERY = 10  # frames between refreshes of the re-detection's recent template
+_COARSE_TEMPLATE_SIDE = 6.0  # px: the re-detection's coarse search runs at the scale that gives the template this short side
 
 
 def init_box_in_image(box: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -805,7 +806,9 @@ class Tracker:
             with tm.stage("classifier"), torch.no_grad(), _torch_threads(cfg.small_op_threads):
                 found = self._redetect(img)
             if found is not None:
-                self.pos, score = found
+                self.pos, score, size = found
+                self.target_sz = size
+                self._set_scale(math.sqrt(float(np.prod(self.target_sz)) / float(np.prod(self.base_target_sz))))
                 self.lost_frames = 0
                 self._held_box = None
                 box_out, state = self._output_box(), "uncertain"
@@ -835,7 +838,7 @@ class Tracker:
             return None
         return cv2.cvtColor(np.ascontiguousarray(img[y0:y1, x0:x1]), cv2.COLOR_RGB2GRAY)
 
-    def _redetect(self, img: np.ndarray) -> Optional[tuple[np.ndarray, float]]:
+    def _redetect(self, img: np.ndarray) -> Optional[tuple[np.ndarray, float, np.ndarray]]:
         """Coarse-to-fine search of the whole frame (``redetection``, config docstring).
 
         Coarse: normalised cross-correlation over the whole (grey, downscaled) frame of the first
@@ -844,7 +847,10 @@ class Tracker:
         the target's magnification would take hundreds of backbone passes for a small target.
         Fine: at the ``redetect_tiles_per_frame`` best peaks away from the lost position, a search
         crop through the backbone, the online classifier and (when there is one) the IoU head, all
-        of which must accept the candidate. Returns the confirmed ``(position, classifier score)``.
+        of which must accept the candidate; with a head, Algorithm 2 first fits the box from the
+        candidate (the target may have changed size while hidden), and the head's predicted IoU of
+        the fitted box is what must reach ``redetect_min_iou``. Returns the confirmed
+        ``(position, classifier score, size)``.
         """
         cfg = self.config
         if self._redetect_template is None:
@@ -864,8 +870,8 @@ class Tracker:
         for tmpl, (w, h) in jobs:
             if w >= W or h >= H:
                 continue
-            # a working scale at which the template's short side is ~6 px (never above full size)
-            sc = min(1.0, max(0.25, 6.0 / min(w, h)))
+            # a working scale at which the template's short side is _COARSE_TEMPLATE_SIDE px (never above full size)
+            sc = min(1.0, max(0.25, _COARSE_TEMPLATE_SIDE / min(w, h)))
             small = grey if sc == 1.0 else cv2.resize(grey, (max(1, round(W * sc)), max(1, round(H * sc))), interpolation=cv2.INTER_AREA)
             tw, th = max(3, round(w * sc)), max(3, round(h * sc))
             if tw >= small.shape[1] or th >= small.shape[0]:
@@ -890,7 +896,7 @@ class Tracker:
             if len(chosen) == cfg.redetect_tiles_per_frame:
                 break
         clf = self.classifier
-        best: Optional[tuple[np.ndarray, float]] = None
+        best: Optional[tuple[np.ndarray, float, np.ndarray]] = None
         tsz_crop = tuple(self.target_sz / self.target_scale)
         for centre in chosen:
             T = CropTransform((float(centre[0]), float(centre[1])), side, int(self.crop_size))
@@ -900,14 +906,22 @@ class Tracker:
             if loc.flag == "not_found" or not (loc.score >= cfg.redetect_min_score):
                 continue
             pos = centre + np.asarray(loc.displacement, dtype=np.float64) * self.target_scale
+            size = self.target_sz.copy()
             if self.head is not None:
-                box = np.concatenate([pos - self.target_sz / 2.0, self.target_sz])
-                b = torch.tensor(T.box_to_crop(box), dtype=torch.float32, device=self.device).reshape(1, 4)
-                iou, _ = self.refinement_predictor(self._test_features(feats))(b)
-                if predicted_iou(float(iou.reshape(-1)[0])) < cfg.redetect_min_iou:
+                # Algorithm 2 from the candidate (its size may have changed while it was lost); the
+                # head must predict a good overlap for the box it ends with
+                init = np.concatenate([pos - size / 2.0, size])
+                init_crop = torch.tensor(T.box_to_crop(init), dtype=torch.float32, device=self.device)
+                boxes = jitter_boxes(init_crop, cfg.num_init_random_boxes, cfg.box_jitter_pos, cfg.box_jitter_sz, self.gen)
+                result = refine_boxes(self.refinement_predictor(self._test_features(feats)), boxes, **refine_kwargs(cfg))
+                if result.box is None or predicted_iou(result.score) < cfg.redetect_min_iou:
                     continue
+                box = np.asarray(T.box_to_image(result.box.detach().cpu().double().numpy()), dtype=np.float64)
+                if not np.all(np.isfinite(box)):
+                    continue
+                pos, size = box[:2] + box[2:] / 2.0, np.maximum(box[2:], 1.0)
             if best is None or loc.score > best[1]:
-                best = (self._clamp_position(pos), float(loc.score))
+                best = (self._clamp_position(pos), float(loc.score), size)
         return best
 
     def _compensate_camera_motion(self, img: np.ndarray) -> None:
