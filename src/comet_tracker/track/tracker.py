@@ -464,6 +464,7 @@ class Tracker:
         self.image_wh: tuple[int, int] = (0, 0)  # the sequence's frame size (width, height), set by initialize
         self._camera_motion: Optional[CameraMotionEstimator] = None  # camera_motion_compensation
         self.camera_motion: Optional[MotionEstimate] = None  # the last frame's accepted estimate
+        self._virtual_pos: Optional[np.ndarray] = None  # a lost target's position beyond the frame edge
         self._initialized = False
 
     # ------------------------------------------------------------------ worker threads
@@ -617,6 +618,7 @@ class Tracker:
             self.gen.manual_seed(cfg.seed if cfg.seed is not None else int(torch.randint(0, 2**62, (1,)).item()))
             self._camera_motion = None
             self.camera_motion = None
+            self._virtual_pos = None
             self._redetect_template = self._grey_patch(img, box) if cfg.redetection else None
             self._recent_template = None
             if cfg.camera_motion_compensation:
@@ -802,6 +804,8 @@ class Tracker:
         score = float(loc.score) if math.isfinite(loc.score) else 0.0
         box_out = self._motion_update(flag, pos_before)
         state = STATE_OF_FLAG[flag]
+        if flag != "not_found":
+            self._virtual_pos = None
         if flag == "not_found" and cfg.redetection and self.lost_frames >= cfg.redetect_after:
             with tm.stage("classifier"), torch.no_grad(), _torch_threads(cfg.small_op_threads):
                 found = self._redetect(img)
@@ -811,6 +815,7 @@ class Tracker:
                 self._set_scale(math.sqrt(float(np.prod(self.target_sz)) / float(np.prod(self.base_target_sz))))
                 self.lost_frames = 0
                 self._held_box = None
+                self._virtual_pos = None
                 box_out, state = self._output_box(), "uncertain"
         elif (cfg.redetection and state == "tracked" and score >= cfg.redetect_min_score
               and self.frame_num % _RECENT_TEMPLATE_EVERY == 0):
@@ -931,7 +936,11 @@ class Tracker:
         self.camera_motion = est
         if est is None:
             return
-        self.pos = self._clamp_position(apply_motion(est.matrix, self.pos))
+        # While the target is lost, its position may leave the frame (a pan): it is followed
+        # unclamped, so that when the view comes back the search region comes back with it.
+        moved = apply_motion(est.matrix, self._virtual_pos if self._virtual_pos is not None else self.pos)
+        self.pos = self._clamp_position(moved)
+        self._virtual_pos = moved if (self.lost_frames > 0 and not np.array_equal(moved, self.pos)) else None
         if self._held_box is not None:
             c = apply_motion(est.matrix, self._held_box[:2] + self._held_box[2:] / 2.0)
             self._held_box = clamp_to_image(np.concatenate([c - self._held_box[2:] / 2.0, self._held_box[2:]]), *self.image_wh)
