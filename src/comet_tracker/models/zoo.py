@@ -99,6 +99,10 @@ ZOO: dict[str, ZooEntry] = {
             head_sha256="60232457eb1da81a0f9fbba1f016532252272e19ec37a928cf288ec0d598c2e1",
             licence=_LITE_LICENCE,
             training_data="see the model card (comet-lite0.json beside the weights)",
+            # Beyond the paper, for drone video (README "Drone video"): chosen on generated clips that
+            # serve for nothing else; `--set camera_motion_compensation=false --set redetection=false`
+            # restores the paper's tracker.
+            tracker={"camera_motion_compensation": True, "redetection": True},
         ),
         ZooEntry(
             name="atom-lite0",
