@@ -155,10 +155,13 @@ def test_trackers_of_one_process_share_one_backbone_runner(tmp_path):
     a.initialize(img, [40, 40, 20, 20])
     b.initialize(img, [90, 60, 16, 16])
     assert not np.allclose(a.track(img).box, b.track(img).box)
-    before = len(tracker_mod._SHARED_RUNNERS)
+    import weakref
+
+    shared = weakref.ref(a.backbone)
+    assert shared() in tracker_mod._SHARED_RUNNERS.values()
     del a, b
     gc.collect()
-    assert len(tracker_mod._SHARED_RUNNERS) == before - 1
+    assert shared() is None  # freed with its last tracker (c's runner is the most recent one)
     # the most recent one outlives its tracker, for the next one (eval: one tracker per sequence)
     kept = c.backbone
     del c
