@@ -6,9 +6,10 @@ card, resolved tracker settings, version, source, init box, start/end time, fram
 ended: ``running``, ``complete``, ``interrupted`` or ``failed``) and, with ``--video``,
 ``OUTPUT/<name>.mp4`` with the box, score and state drawn on every frame. A folder that already holds
 results is refused unless ``--force``. Rows reach the disk as they are made and the mp4 is finished
-by a child process, so a killed run keeps every row and a playable video up to its last frame. The init box comes from ``--init``, else from a sequence folder's first
-ground-truth row, else from an interactive OpenCV ROI picker when a display and a GUI-enabled
-OpenCV are available.
+by a child process, so a killed run keeps every row and a playable video up to its last frame.
+
+The init box comes from ``--init``, else from a sequence folder's first ground-truth row, else from
+an interactive OpenCV ROI picker when a display and a GUI-enabled OpenCV are available.
 """
 from __future__ import annotations
 
@@ -139,8 +140,6 @@ def _check_init(init: np.ndarray, frame: np.ndarray, flag: str) -> np.ndarray:
     from .tracker import init_box_in_image
 
     H, W = frame.shape[:2]
-    if init[0] >= W or init[1] >= H or init[0] + init[2] <= 0 or init[1] + init[3] <= 0:
-        raise ValueError(f"{flag}: {init.tolist()} lies entirely outside the {W}x{H} first frame")
     try:
         return init_box_in_image(init, W, H)
     except ValueError as exc:

@@ -81,8 +81,6 @@ PathLike = Union[str, "os.PathLike[str]"]
 STATE_OF_FLAG = {"normal": "tracked", "hard_negative": "tracked", "uncertain": "uncertain", "not_found": "lost"}
 
 
-
-
 class StageTimings:
     """Cumulative wall time per tracking stage, for benchmarks (``Tracker.timings``).
 
@@ -195,15 +193,18 @@ def fixed_crop_size(cfg: TrackerConfig, max_stride: int) -> Optional[int]:
     return None
 
 
+def _backbone_threads(cfg: TrackerConfig) -> int:
+    return cfg.backbone_threads if cfg.backbone_threads is not None else default_backbone_threads()
+
+
 def backbone_runner(backbone: Any, cfg: TrackerConfig, device: torch.device) -> Any:
     """``backbone`` (a :class:`FrozenBackbone`) on ``device`` wrapped in a runner with ``cfg``'s
     backend, threads and batch chunking (the exported size is the fixed crop size, if any)."""
     from ..models.backbone_runtime import BackboneRunner
 
-    threads = cfg.backbone_threads if cfg.backbone_threads is not None else default_backbone_threads()
     size = fixed_crop_size(cfg, int(max(backbone.spec.strides.values())))
-    return BackboneRunner(backbone.to(device), backend=cfg.backbone_backend, threads=threads, input_size=size,
-                          max_batch=cfg.backbone_max_batch)
+    return BackboneRunner(backbone.to(device), backend=cfg.backbone_backend, threads=_backbone_threads(cfg),
+                          input_size=size, max_batch=cfg.backbone_max_batch)
 
 
 # Backbone runners shared by the trackers of one process, while any of them is alive (load_tracker).
@@ -226,10 +227,9 @@ def shared_backbone_runner(name: str, weights: Any, cfg: TrackerConfig, device: 
     """
     from ..models.backbones import build_backbone
 
-    threads = cfg.backbone_threads if cfg.backbone_threads is not None else default_backbone_threads()
     if weights is None or isinstance(weights, str) or isinstance(weights, os.PathLike):
         wkey = "bundled" if weights in (None, "bundled") else str(Path(weights).expanduser().resolve())
-        key = (name, wkey, str(device), cfg.backbone_backend, threads, cfg.backbone_max_batch,
+        key = (name, wkey, str(device), cfg.backbone_backend, _backbone_threads(cfg), cfg.backbone_max_batch,
                cfg.min_image_sample_size, cfg.max_image_sample_size, cfg.feature_size_odd)
     else:
         key = None
@@ -351,7 +351,8 @@ _COARSE_TEMPLATE_SIDE = 6.0  # px: the re-detection's coarse search runs at the 
 def init_box_in_image(box: np.ndarray, width: int, height: int) -> np.ndarray:
     """The init box the tracker starts from: ``box`` itself for every real box, else an error or a cut.
 
-    A width or height below ``MIN_INIT_SIZE`` (1 px) is a ``ValueError`` naming the box: there is no
+    A box entirely outside the image is a ``ValueError`` naming it and the image size. A width or
+    height below ``MIN_INIT_SIZE`` (1 px) is a ``ValueError`` naming the box: there is no
     target to learn (and sizes such as 1e-300 would under- and overflow the search-area arithmetic).
     A box reaching more than a whole image size beyond the image (``--init 0,0,1e30,1e30``) is cut
     to the image expanded by its own size on every side, which keeps the arithmetic finite; a box
@@ -359,6 +360,8 @@ def init_box_in_image(box: np.ndarray, width: int, height: int) -> np.ndarray:
     it is (ATOM starts from the raw box).
     """
     b = np.asarray(box, dtype=np.float64)
+    if b[0] >= width or b[1] >= height or b[0] + b[2] <= 0 or b[1] + b[3] <= 0:
+        raise ValueError(f"box_xywh: {b.tolist()} lies entirely outside the {width}x{height} image")
     if not (b[2] >= MIN_INIT_SIZE and b[3] >= MIN_INIT_SIZE):
         raise ValueError(
             f"box_xywh: width and height must be at least {MIN_INIT_SIZE:g} px, got {b.tolist()}"
@@ -609,11 +612,8 @@ class Tracker:
         with self.timings.stage("crop", stages):
             img = self._as_rgb(image)
             self.image_wh = (img.shape[1], img.shape[0])
-            box = as_box(box_xywh, "box_xywh")
             W, H = self.image_wh
-            if box[0] >= W or box[1] >= H or box[0] + box[2] <= 0 or box[1] + box[3] <= 0:
-                raise ValueError(f"box_xywh: {box.tolist()} lies entirely outside the {W}x{H} image")
-            box = init_box_in_image(box, W, H)
+            box = init_box_in_image(as_box(box_xywh, "box_xywh"), W, H)
             self.gen = torch.Generator()
             self.gen.manual_seed(cfg.seed if cfg.seed is not None else int(torch.randint(0, 2**62, (1,)).item()))
             self._camera_motion = None
@@ -915,14 +915,8 @@ class Tracker:
             if self.head is not None:
                 # Algorithm 2 from the candidate (its size may have changed while it was lost); the
                 # head must predict a good overlap for the box it ends with
-                init = np.concatenate([pos - size / 2.0, size])
-                init_crop = torch.tensor(T.box_to_crop(init), dtype=torch.float32, device=self.device)
-                boxes = jitter_boxes(init_crop, cfg.num_init_random_boxes, cfg.box_jitter_pos, cfg.box_jitter_sz, self.gen)
-                result = refine_boxes(self.refinement_predictor(self._test_features(feats)), boxes, **refine_kwargs(cfg))
-                if result.box is None or predicted_iou(result.score) < cfg.redetect_min_iou:
-                    continue
-                box = np.asarray(T.box_to_image(result.box.detach().cpu().double().numpy()), dtype=np.float64)
-                if not np.all(np.isfinite(box)):
+                result, box, _ = self._refine_from(self._test_features(feats), T, pos, size)
+                if box is None or predicted_iou(result.score) < cfg.redetect_min_iou:
                     continue
                 pos, size = box[:2] + box[2:] / 2.0, np.maximum(box[2:], 1.0)
             if best is None or loc.score > best[1]:
@@ -1028,19 +1022,28 @@ class Tracker:
         new, old = (0.5 * float(v) for v in iou.reshape(-1)[:2])  # 2 IoU - 1 units -> IoU differences
         return bool(new - old >= self.config.size_update_margin) or not math.isfinite(new - old)
 
-    def _refine(self, test: Any, T: CropTransform, update_scale: bool) -> RefineResult:
-        """Algorithm 2 in this frame's crop on the head's ``test`` features; updates ``pos`` (and the
-        size when ``update_scale``)."""
+    def _refine_from(self, test: Any, T: CropTransform, pos: np.ndarray, size: np.ndarray
+                     ) -> tuple[RefineResult, Optional[np.ndarray], Callable[[Tensor], Any]]:
+        """Algorithm 2 in crop ``T`` on the head's ``test`` features, from the box ``(pos, size)``
+        jittered: the result, its box in image pixels (None when no box survived or it is not
+        finite) and the predictor it used. Changes no tracker state but the random generator's."""
         cfg = self.config
-        init = np.concatenate([self.pos - self.target_sz / 2.0, self.target_sz])
+        init = np.concatenate([pos - size / 2.0, size])
         init_crop = torch.tensor(T.box_to_crop(init), dtype=torch.float32, device=self.device)
         boxes = jitter_boxes(init_crop, cfg.num_init_random_boxes, cfg.box_jitter_pos, cfg.box_jitter_sz, self.gen)
         predict = self.refinement_predictor(test)
         result = refine_boxes(predict, boxes, **refine_kwargs(cfg))
         if result.box is None:
-            return result
+            return result, None, predict
         box = np.asarray(T.box_to_image(result.box.detach().cpu().double().numpy()), dtype=np.float64)
-        if not np.all(np.isfinite(box)):
+        return result, (box if np.all(np.isfinite(box)) else None), predict
+
+    def _refine(self, test: Any, T: CropTransform, update_scale: bool) -> RefineResult:
+        """Algorithm 2 in this frame's crop on the head's ``test`` features; updates ``pos`` (and the
+        size when ``update_scale``)."""
+        cfg = self.config
+        result, box, predict = self._refine_from(test, T, self.pos, self.target_sz)
+        if box is None:
             return result
         self.pos = self._clamp_position(box[:2] + box[2:] / 2.0)
         if update_scale and cfg.size_update_margin > 0.0 and not self._size_change_pays(predict, T, box):
