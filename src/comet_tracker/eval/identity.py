@@ -38,36 +38,35 @@ def sequence_digests(sequences: Iterable[Sequence]) -> dict[str, str]:
     return {s.name: s.digest() for s in sequences}
 
 
-def identity_mismatch(folder: str | Path, sequences: Iterable[Sequence],
-                      settings: Optional[Mapping[str, Any]] = None, root: Optional[str | Path] = None) -> list[str]:
-    """Names of the ``sequences`` that have results in ``folder`` made on other data.
+def identity_mismatch(folder: str | Path, digests: Mapping[str, str], settings: Optional[Mapping[str, Any]],
+                      root: Optional[str | Path] = None) -> list[str]:
+    """Names among ``digests`` (today's ``{sequence: digest}``) that have results in ``folder`` made on
+    other data, according to its ``settings`` (``read_settings(folder)``; None: nothing recorded).
 
     A sequence counts when its recorded digest differs from today's; or, for a ``settings.json``
     written before digests were recorded, when the recorded dataset root is another folder. Only
     sequences with result files in ``folder`` count: a digest without results harms nothing.
     """
-    old = dict(settings) if settings is not None else read_settings(folder)
-    if not old:
+    if not settings:
         return []
-    recorded = old.get("sequence_digests")
+    recorded = settings.get("sequence_digests")
     bad = []
-    for seq in sequences:
-        if not find_results(folder, seq.name):
+    for name, digest in digests.items():
+        if not find_results(folder, name):
             continue
         if isinstance(recorded, Mapping):
-            want = recorded.get(seq.name)
-            if want is not None and want != seq.digest():
-                bad.append(seq.name)
-        elif root is not None and old.get("root") not in (None, str(Path(root).resolve())):
-            bad.append(seq.name)
+            want = recorded.get(name)
+            if want is not None and want != digest:
+                bad.append(name)
+        elif root is not None and settings.get("root") not in (None, str(Path(root).resolve())):
+            bad.append(name)
     return bad
 
 
-def check_identity(folder: str | Path, sequences: Iterable[Sequence], root: str | Path, flag: str) -> None:
+def check_identity(folder: str | Path, digests: Mapping[str, str], settings: Optional[Mapping[str, Any]],
+                   root: str | Path, flag: str) -> None:
     """Raise ``ValueError`` when ``identity_mismatch`` finds any sequence (message names ``flag``)."""
-    seqs = list(sequences)
-    settings = read_settings(folder)
-    bad = identity_mismatch(folder, seqs, settings, root)
+    bad = identity_mismatch(folder, digests, settings, root)
     if not bad:
         return
     shown = ", ".join(bad[:10]) + (f" and {len(bad) - 10} more" if len(bad) > 10 else "")

@@ -76,7 +76,7 @@ from .metrics import (
     size_errors,
     target_size,
 )
-from .identity import check_identity, read_settings
+from .identity import check_identity, read_settings, sequence_digests
 from .plots import plot_all
 from .results import (
     ResultFileWarning,
@@ -634,8 +634,10 @@ def build_report(
     for n in names:
         if not (res / n).is_dir():
             raise FileNotFoundError(f"tracker {n!r}: results folder not found: {res / n}")
-        per_tracker[n] = sequences_for_results(res / n, sequences)
-        check_identity(res / n, per_tracker[n], root if root is not None else "this dataset", "--root")
+        settings = read_settings(res / n)
+        per_tracker[n] = sequences_for_results(res / n, sequences, settings)
+        check_identity(res / n, sequence_digests(per_tracker[n]), settings,
+                       root if root is not None else "this dataset", "--root")
     scores = [score_tracker(res / n, per_tracker[n], tracker=n, dataset=dataset, absent=absent) for n in names]
     written: list[Path] = []
     for s in scores:
@@ -647,13 +649,15 @@ def build_report(
     return {"scores": scores, "files": written, "tables": tables}
 
 
-def sequences_for_results(folder: str | Path, sequences: Seq[Sequence]) -> list[Sequence]:
+def sequences_for_results(folder: str | Path, sequences: Seq[Sequence],
+                          settings: Optional[Mapping[str, Any]] = None) -> list[Sequence]:
     """The sequences a results folder is scored on: ``sequences``, perturbed as its ``settings.json``
-    says when ``eval --perturb`` made it (sequences that could not take the perturbation are left out,
-    as ``eval`` left them out)."""
+    (``settings``, read from ``folder`` when not given) says when ``eval --perturb`` made it
+    (sequences that could not take the perturbation are left out, as ``eval`` left them out)."""
     from .perturb import parse_perturbations, perturb_sequences_or_report
 
-    settings = read_settings(folder) or {}
+    if settings is None:
+        settings = read_settings(folder) or {}
     label = settings.get("perturbations")
     if not label:
         return list(sequences)

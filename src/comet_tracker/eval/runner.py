@@ -553,13 +553,14 @@ def _holds_results(folder: Path, sequences: Seq[Sequence]) -> bool:
     return any(find_results(folder, s.name) for s in sequences)
 
 
-def _check_settings(folder: Path, settings: dict[str, Any], sequences: Seq[Sequence], root: Path) -> None:
-    """Refuse to resume into ``folder`` when its results were made with other settings or other data.
+def _check_settings(folder: Path, settings: dict[str, Any], old: Optional[dict[str, Any]],
+                    sequences: Seq[Sequence], root: Path) -> None:
+    """Refuse to resume into ``folder`` when its results were made with other settings or other data
+    (``old``: the folder's ``settings.json``, if any).
 
     A folder without results of these sequences is never refused (a run that failed before tracking
     anything must not block the next one); its ``settings.json`` is simply rewritten.
     """
-    old = read_settings(folder)
     if old is None or not _holds_results(folder, sequences):
         return
     diff = [k for k in _SETTINGS_KEYS if k in old and old[k] != settings[k]]
@@ -569,7 +570,7 @@ def _check_settings(folder: Path, settings: dict[str, Any], sequences: Seq[Seque
             f"--output: {folder} already holds results made with {what}; "
             "finished sequences would be reused, so use another --output or remove that folder"
         )
-    check_identity(folder, sequences, root, "--root")
+    check_identity(folder, settings["sequence_digests"], old, root, "--root")
 
 
 def validate_counts(runs: Any, workers: Any, threads: Any) -> None:
@@ -642,8 +643,8 @@ def cli_main(args: argparse.Namespace) -> int:
         "command": ["comet-tracker", *sys.argv[1:]],
         "started": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }
-    _check_settings(folder, settings, sequences, root)
     old = read_settings(folder)
+    _check_settings(folder, settings, old, sequences, root)
     if old and isinstance(old.get("sequence_digests"), dict):  # keep the digests of earlier subsets
         settings["sequence_digests"] = {**old["sequence_digests"], **settings["sequence_digests"]}
     try:
