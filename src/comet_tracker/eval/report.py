@@ -54,6 +54,7 @@ import numpy as np
 
 from ..data.annotations import BrokenSequence
 from ..data.sequence import Sequence
+from ..files import check_output_dir
 from .metrics import (
     ABSENT_RULES,
     NORM_PRECISION_THRESHOLDS,
@@ -160,12 +161,7 @@ class TrackerScore:
     def lost(self) -> Optional[LostStateCounts]:
         """``lost``-state counts pooled over the sequences with state files; None without any."""
         have = [s.lost for s in self.sequences.values() if s.lost is not None]
-        if not have:
-            return None
-        total = LostStateCounts()
-        for c in have:
-            total = total + c
-        return total
+        return sum(have, LostStateCounts()) if have else None
 
 
 def _include_first(dataset: str) -> bool:
@@ -512,8 +508,7 @@ def _tables(scores: list[TrackerScore], sequences: Seq[Sequence], dataset: str) 
         md.append("Each `<tracker>@<perturbation>` result (``eval --perturb``) beside the same tracker's clean result; "
                   "perturbed figures score the perturbed ground truth (occluded and out-of-view frames count as "
                   "absent). AUC change in points.\n")
-        md.append(_markdown(["Tracker", "Perturbation", "P@20 clean", "P@20 perturbed", "AUC clean", "AUC perturbed",
-                             "AUC change"], robust))
+        md.append(_robustness_table(robust))
         files["robustness.csv"] = _csv(["tracker", "perturbation", "precision_clean", "precision_perturbed",
                                         "auc_clean", "auc_perturbed", "auc_change_points"], robust)
 
@@ -682,6 +677,12 @@ def robustness_rows(scores: Seq[TrackerScore]) -> list[list[str]]:
     return rows
 
 
+def _robustness_table(rows: list[list[str]]) -> str:
+    """Markdown table of :func:`robustness_rows`."""
+    return _markdown(["Tracker", "Perturbation", "P@20 clean", "P@20 perturbed", "AUC clean", "AUC perturbed",
+                      "AUC change"], rows)
+
+
 def dataset_options(items: Optional[Seq[str]]) -> dict[str, Any]:
     """``--dataset-option KEY=VALUE`` items (TOML values) as reader keyword options."""
     from ..config import parse_overrides
@@ -740,8 +741,6 @@ def cli_main(args: argparse.Namespace) -> int:
     Sequences that cannot be read are listed and left out, and make the exit code 1.
     """
     absent = getattr(args, "absent", None) or "exclude"
-    from ..files import check_output_dir
-
     check_output_dir(args.output if args.output is not None else args.results, "--output")
     broken: list[BrokenSequence] = []
     sequences = load_sequences(args.dataset, Path(args.root), getattr(args, "sequences", None),
@@ -759,9 +758,10 @@ def cli_main(args: argparse.Namespace) -> int:
     md = rep["tables"]["report.md"]
     overall = md.split("## Overall\n", 1)[1].split("\n## ", 1)[0]
     print(overall.strip())
-    if "## Robustness\n" in md:
+    robust = robustness_rows(rep["scores"])
+    if robust:
         print("\nRobustness (clean vs perturbed):")
-        print(md.split("## Robustness\n", 1)[1].split("\n## ", 1)[0].split("\n", 2)[-1].strip())
+        print(_robustness_table(robust).strip())
     print("\nBox size (natural-log ratios to the GT, factor in brackets; area bias < 0: boxes too small):")
     print(_size_table(rep["scores"]).strip())
     print(f"report: {out / 'report.md'} (tables, CSV and plots in {out})", file=sys.stderr)
