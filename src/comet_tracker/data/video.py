@@ -202,6 +202,16 @@ def open_source(source: str | os.PathLike[str]) -> FrameSource:
     raise FileNotFoundError(f"source: no such video file, image folder or sequence folder: {p}")
 
 
+def _frame_of_size(frame: np.ndarray, frame_size: tuple[int, int]) -> np.ndarray:
+    """``frame`` as RGB uint8, or a ``ValueError`` when it is not ``frame_size`` (width, height)."""
+    rgb = to_rgb(frame, "frame")
+    if (rgb.shape[1], rgb.shape[0]) != frame_size:
+        raise ValueError(
+            f"frame: size {rgb.shape[1]}x{rgb.shape[0]} differs from the video's {frame_size[0]}x{frame_size[1]}"
+        )
+    return rgb
+
+
 class VideoWriter:
     """mp4 writer (OpenCV ``mp4v``) for RGB uint8 frames of one fixed size."""
 
@@ -216,11 +226,7 @@ class VideoWriter:
 
     def write(self, frame: np.ndarray) -> None:
         """Append one RGB uint8 frame of the writer's size."""
-        rgb = to_rgb(frame, "frame")
-        if (rgb.shape[1], rgb.shape[0]) != self.frame_size:
-            raise ValueError(
-                f"frame: size {rgb.shape[1]}x{rgb.shape[0]} differs from the video's {self.frame_size[0]}x{self.frame_size[1]}"
-            )
+        rgb = _frame_of_size(frame, self.frame_size)
         self._writer.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
 
     def close(self) -> None:
@@ -320,11 +326,7 @@ class BackgroundVideoWriter:
         """Send one RGB uint8 frame of the writer's size to the encoder."""
         if self._closed:
             raise RuntimeError(f"{self.path}: write() after close()")
-        rgb = to_rgb(frame, "frame")
-        if (rgb.shape[1], rgb.shape[0]) != self.frame_size:
-            raise ValueError(
-                f"frame: size {rgb.shape[1]}x{rgb.shape[0]} differs from the video's {self.frame_size[0]}x{self.frame_size[1]}"
-            )
+        rgb = _frame_of_size(frame, self.frame_size)
         try:
             self._conn.send_bytes(memoryview(np.ascontiguousarray(rgb)).cast("B"))
         except (BrokenPipeError, OSError) as exc:

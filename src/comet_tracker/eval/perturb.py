@@ -43,7 +43,6 @@ __all__ = [
     "parse_perturbations",
     "perturbation_label",
     "perturb_sequence",
-    "perturb_sequences",
     "perturb_sequences_or_report",
     "SHAKE_ROTATION_DEG",
     "SHAKE_ZOOM",
@@ -135,6 +134,8 @@ def _map_boxes(boxes: np.ndarray, mats: np.ndarray) -> np.ndarray:
         x, y, w, h = boxes[i]
         cx, cy = x + w / 2.0, y + h / 2.0
         zoom = math.hypot(m[0, 0], m[1, 0])
+        # written out, not camera_motion.apply_motion: a matmul rounds differently, and these exact
+        # bytes are part of every perturbed sequence's digest (eval's resume check)
         ncx = m[0, 0] * cx + m[0, 1] * cy + m[0, 2]
         ncy = m[1, 0] * cx + m[1, 1] * cy + m[1, 2]
         out[i] = [ncx - zoom * w / 2.0, ncy - zoom * h / 2.0, zoom * w, zoom * h]
@@ -271,8 +272,7 @@ def perturb_sequence(seq: Sequence, perturbations: Seq[Perturbation]) -> Sequenc
     n = len(base)
     boxes = base.boxes.copy()
     visible = base.visible.copy()
-    identity = np.tile(np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]), (n, 1, 1))
-    mats = identity.copy()
+    mats = np.tile(np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]), (n, 1, 1))
     borders = np.zeros(n, dtype=bool)
     geometric = False
     extra_frames: dict[str, Any] = {}
@@ -307,11 +307,6 @@ def perturb_sequence(seq: Sequence, perturbations: Seq[Perturbation]) -> Sequenc
     return Sequence(name=seq.name, frames=[], boxes=boxes, visible=visible, dataset=seq.dataset,
                     attributes=dict(seq.attributes), frame_attributes={k: np.asarray(v) for k, v in base.frame_attributes.items()},
                     extra=extra, loader=loader, num_frames=n)
-
-
-def perturb_sequences(sequences: Iterable[Sequence], perturbations: Seq[Perturbation]) -> list[Sequence]:
-    """:func:`perturb_sequence` of each."""
-    return [perturb_sequence(s, perturbations) for s in sequences]
 
 
 def perturb_sequences_or_report(sequences: Iterable[Sequence], perturbations: Seq[Perturbation]
