@@ -525,10 +525,6 @@ class Tracker:
         return self.head.test_features({k: v.clone() for k, v in feats.items()})
 
     # ------------------------------------------------------------------ geometry helpers
-    def _fixed_crop_size(self) -> Optional[int]:
-        """The crop size when it does not depend on the target (min = max sample size), else None."""
-        return fixed_crop_size(self.config, self.max_stride)
-
     def _crop_transform(self) -> CropTransform:
         return CropTransform(
             (float(self.pos[0]), float(self.pos[1])), float(self.crop_size * self.target_scale), int(self.crop_size)
