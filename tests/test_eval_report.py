@@ -69,8 +69,11 @@ def test_scores_match_direct_metric_computation(tmp_path):
     assert score.sequences["s3"].runs == 2
     assert score.sequences["s3"].curves.precision_score == pytest.approx((1 + 1 / 8) / 2)
     assert score.overall.precision_score == pytest.approx((0.5 + 0.5 + 0.5625) / 3)
-    assert score.sequences["s1"].fps == pytest.approx(10 / 1.4)
-    assert score.sequences["s2"].fps is None and score.fps == pytest.approx(10 / 1.4)
+    # row 0 (0.5 s) is the initialisation: not in the frame rate, reported as init_ms
+    assert score.sequences["s1"].fps == pytest.approx(9 / 0.9)
+    assert score.sequences["s1"].init_ms == pytest.approx(500.0) and score.init_ms == pytest.approx(500.0)
+    assert score.sequences["s2"].fps is None and score.fps == pytest.approx(9 / 0.9)
+    assert score.sequences["s2"].init_ms is None and score.startup_s is None
 
 
 def test_report_files_tables_and_metrics_schema(tmp_path):

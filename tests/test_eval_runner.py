@@ -9,6 +9,7 @@ from __future__ import annotations
 import functools
 import json
 import os
+import time
 
 import cv2
 import numpy as np
@@ -48,6 +49,25 @@ class StillTracker:
         b = self.box + (np.random.normal(0, self.noise, 4) if self.noise else 0.0)
         b[2:] = np.maximum(b[2:], 1.0) * self.scale
         return TrackOutput(b, 1.0, "tracked")
+
+
+class SlowStartTracker(StillTracker):
+    """Test helper: the first instance of the process takes 0.3 s to build and 0.2 s on its first
+    ``initialize`` (as a model load and an ONNX session's first run do); later ones are fast."""
+
+    started = False
+
+    def __init__(self):
+        super().__init__()
+        self.first = not SlowStartTracker.started
+        SlowStartTracker.started = True
+        if self.first:
+            time.sleep(0.3)
+
+    def initialize(self, image, box):
+        if self.first:
+            time.sleep(0.2)
+        super().initialize(image, box)
 
 
 def _write_sequence(root, name, x0, y0, dx, dy, seed):
@@ -102,8 +122,11 @@ def test_cli_eval_csrt_writes_results_metrics_and_resumes(folder_data, tmp_path,
     assert set(m["sequences"]) == {"a", "b", "c"}
     for block in [m["overall"], *m["sequences"].values()]:
         assert all(0.0 <= block[k] <= 1.0 for k in RATE_KEYS)
-        assert block["fps"] > 0
+        assert block["fps"] > 0 and block["init_ms"] > 0
     assert m["overall"]["frames"] == 3 * FRAMES
+    # CSRT's start-up (building the first one, its first frames) is recorded apart from the frames
+    assert m["overall"]["startup_s"] > 0
+    assert json.loads((d / "startup.json").read_text())["processes"][0]["where"] == "in-process"
     assert m["overall"]["precision"] > 0.9  # CSRT follows the squares
     settings = json.loads((d / "settings.json").read_text())
     assert settings["tracker"] == "csrt" and settings["dataset"] == "folder" and settings["runs"] == 1
@@ -276,6 +299,29 @@ def test_exception_on_one_sequence_does_not_lose_the_others(folder_data, tmp_pat
     assert (tmp_path / "out" / "crashy" / "a.txt").is_file() and not (tmp_path / "out" / "crashy" / "b.txt").exists()
     assert any("b: FAILED" in line for line in lines)
     assert run.finished_sequences == ["a", "c"]
+
+
+def test_start_up_is_timed_once_and_apart_from_the_frames(folder_data, tmp_path):
+    seqs = load_dataset("folder", folder_data)
+    SlowStartTracker.started = False
+    out = tmp_path / "out"
+    run = evaluate(seqs, SlowStartTracker, out, tracker_name="slowstart", progress=None)
+    assert all(o.ok for o in run.outcomes)
+    # the first task paid the 0.5 s start-up, outside its timed frames; the others paid none
+    assert run.outcomes[0].startup_s >= 0.5 and all(o.startup_s == 0.0 for o in run.outcomes[1:])
+    d = out / "slowstart"
+    for name in "abc":
+        times = [float(t) for t in (d / f"{name}_time.txt").read_text().split()]
+        assert max(times) < 0.2, (name, times)
+    doc = json.loads((d / "startup.json").read_text())
+    assert len(doc["processes"]) == 1 and doc["processes"][0]["seconds"] >= 0.5
+    score = score_tracker(d, seqs)
+    assert score.startup_s >= 0.5 and score.init_ms is not None and score.init_ms < 200
+    assert score.fps is not None and score.fps > 5  # the slow start is not in the frame rate
+    # a second evaluation in the same process (a resumed or extended run) has nothing left to start
+    run2 = evaluate(seqs, SlowStartTracker, tmp_path / "out2", tracker_name="slowstart", progress=None)
+    assert all(o.startup_s == 0.0 for o in run2.outcomes)
+    assert not (tmp_path / "out2" / "slowstart" / "startup.json").exists()
 
 
 @pytest.mark.slow

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import re
 import sys
 
 import cv2
@@ -373,9 +374,29 @@ def test_bench_command_prints_the_table(tmp_path):
                  "speed ratio", "onnxruntime", "torch", "cores"):
         assert word in out, word
     assert "10 tracked frames" in out
+    # the instruction-set level the model runs at, and COMET's and CSRT's CPU ms from the same run
+    from comet_tracker.track.bench import cpu_isa
+
+    isa = cpu_isa()
+    assert f"instruction set: hardware {isa['hardware']}, torch {isa['torch']}" in out
+    assert re.search(r"CPU ms per frame, decode excluded, same run \[\w+\]: COMET \d+\.\d, CSRT \d+\.\d "
+                     r"\(COMET/CSRT \d+\.\d\dx\)", out), out
     assert "overrides: box_refinement_iter=2" in out and "n=2 iterations" in out
     if "RANDOM WEIGHTS" not in out:  # the trained head is installed
         assert "head: comet-lite0" in out
+
+
+def test_cpu_isa_levels_from_the_flags(monkeypatch):
+    from comet_tracker.track.bench import cpu_isa
+
+    assert cpu_isa({"sse2", "avx2", "fma"})["hardware"] == "avx2"
+    assert cpu_isa({"avx2", "avx512f", "avx512bw"})["hardware"] == "avx512"
+    assert cpu_isa({"avx2", "avx512f", "amx_tile"})["hardware"] == "amx"
+    assert cpu_isa({"asimd"})["hardware"] == "neon"
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX2")
+    levels = cpu_isa({"avx512f"})
+    assert levels["onednn"] == "avx2" and levels["onnxruntime"] == "avx512 (no switch)"
+    assert levels["torch"] == torch.backends.cpu.get_cpu_capability().lower()
 
 
 @pytest.mark.parametrize("overlap", [False, True])

@@ -126,6 +126,12 @@ class SequenceScore:
     timed_frames: int = 0
     seconds: float = 0.0
     lost: Optional[LostStateCounts] = None  # the tracker's "lost" state vs the truth, summed over runs
+    init_seconds: list[float] = field(default_factory=list)  # row 0 of each run's time file
+
+    @property
+    def init_ms(self) -> Optional[float]:
+        """Mean first-frame initialisation time over the runs (ms); None without time files."""
+        return 1000.0 * float(np.mean(self.init_seconds)) if self.init_seconds else None
 
     @cached_property
     def size(self) -> SizeErrors:
@@ -151,6 +157,13 @@ class TrackerScore:
     fps: Optional[float] = None
     frames: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
+    startup_s: Optional[float] = None  # median per-process start-up (startup.json); None without one
+
+    @property
+    def init_ms(self) -> Optional[float]:
+        """Mean initialisation time over every run of every sequence (ms); None without time files."""
+        inits = [t for s in self.sequences.values() for t in s.init_seconds]
+        return 1000.0 * float(np.mean(inits)) if inits else None
 
     @cached_property
     def size(self) -> SizeErrors:
@@ -201,7 +214,9 @@ def _score_sequence(
         t = read_times(run.times, run.time_column)
         if t is not None:
             times_all.append(t)
-    times = np.concatenate(times_all) if times_all else None
+    # row 0 is the initialisation: reported as init_ms, not counted in the tracking frame rate
+    times = np.concatenate([t[1:] for t in times_all]) if times_all else None
+    inits = [float(t[0]) for t in times_all if t.size and np.isfinite(t[0]) and t[0] > 0]
     fps = frames_per_second(times)
     timed = times[np.isfinite(times) & (times > 0)] if times is not None else np.zeros(0)
     return SequenceScore(
@@ -213,6 +228,7 @@ def _score_sequence(
         timed_frames=int(timed.size),
         seconds=float(timed.sum()),
         lost=lost,
+        init_seconds=inits,
     )
 
 
@@ -259,7 +275,19 @@ def score_tracker(
         include_first=include_first,
         fps=(timed / seconds) if seconds > 0 else None,
         frames=sum(s.frames for s in scores.values()),
+        startup_s=read_startup(d),
     )
+
+
+def read_startup(tracker_dir: str | Path) -> Optional[float]:
+    """Median start-up seconds over the processes in ``tracker_dir/startup.json``; None without one."""
+    try:
+        doc = json.loads((Path(tracker_dir) / "startup.json").read_text(encoding="utf-8"))
+        vals = [float(e["seconds"]) for e in doc.get("processes", [])]
+    except (OSError, ValueError, TypeError, KeyError, AttributeError):
+        return None
+    vals = [v for v in vals if np.isfinite(v) and v >= 0]
+    return float(np.median(vals)) if vals else None
 
 
 def _lost_summary(c: Optional[LostStateCounts]) -> dict[str, Any]:
@@ -272,10 +300,11 @@ def _lost_summary(c: Optional[LostStateCounts]) -> dict[str, Any]:
 
 def _summary(
     curves: Curves, fps: Optional[float], frames: int, size: SizeErrors, overall: bool = False,
-    lost: Optional[LostStateCounts] = None,
+    lost: Optional[LostStateCounts] = None, init_ms: Optional[float] = None,
 ) -> dict[str, Any]:
     out: dict[str, Any] = curves.scores()
     out["fps"] = None if fps is None else float(fps)
+    out["init_ms"] = None if init_ms is None else float(init_ms)
     out["frames"] = int(frames)
     out["scored_frames"] = int(curves.frames)
     out.update(size.to_dict())
@@ -292,9 +321,11 @@ def metrics_dict(score: TrackerScore) -> dict[str, Any]:
     return {
         "tracker": score.tracker,
         "dataset": score.dataset,
-        "overall": _summary(score.overall, score.fps, score.frames, score.size, overall=True, lost=score.lost),
+        "overall": {**_summary(score.overall, score.fps, score.frames, score.size, overall=True, lost=score.lost,
+                               init_ms=score.init_ms), "startup_s": score.startup_s},
         "sequences": {
-            n: _summary(s.curves, s.fps, s.frames, s.size, lost=s.lost) for n, s in score.sequences.items()
+            n: _summary(s.curves, s.fps, s.frames, s.size, lost=s.lost, init_ms=s.init_ms)
+            for n, s in score.sequences.items()
         },
         "runs": runs[-1] if runs else 0,
         "conventions": {
@@ -304,7 +335,11 @@ def metrics_dict(score: TrackerScore) -> dict[str, Any]:
             "success": "IoU > threshold (strict), 21 thresholds 0..1, success_rate at 0.5, auc = mean",
             "absent": score.absent,
             "include_first_frame": score.include_first,
-            "fps": "timed frames / tracker seconds (init included); null without time files",
+            "fps": "tracked frames / their tracker seconds (the initialisation frame, row 0 of the time file, "
+                   "excluded; image decoding never timed); null without time files",
+            "init_ms": "mean time of initialize() on the first frame, over runs (and sequences)",
+            "startup_s": "median over processes of the one-time start-up (startup.json: building the first "
+                         "tracker of a process and its first frames); null without startup.json",
             "size": "on counted frames with a valid GT and a finite prediction with w, h > 0: "
                     "size_log_area_median / _p90 = median / 90th percentile (linear) of |log(pred area / GT area)|, "
                     "size_log_area_bias = median of the signed log area ratio (negative: boxes too small), "

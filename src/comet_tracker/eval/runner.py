@@ -7,6 +7,14 @@ every later frame (one-pass evaluation). Results go to ``OUT/<tracker>/`` (layou
 each written to a temporary file and renamed, so a killed run never leaves a file that looks finished.
 Re-running the same command skips sequences whose result file is complete.
 
+Start-up is timed apart from tracking. The first tracker each process builds pays one-time costs
+(model load, ONNX export and session creation, first-call allocations); :func:`warm_up` builds it
+and runs it on the sequence's first frames before any frame is timed, and records those seconds in
+``OUT/<tracker>/startup.json`` (one entry per process). Per-frame times therefore measure what a
+user waits for on every frame, and ``metrics.json`` gives ``fps`` (tracked frames over their tracker
+seconds, the initialisation frame excluded), ``init_ms`` (the first frame's initialisation) and
+``startup_s`` side by side.
+
 ``--runs K`` repeats stochastic trackers (the COMET family and ATOM: their first-frame augmentation
 and sampling are random) K times into got10k's layout ``<seq>/<seq>_001.txt`` ...; run ``k`` uses seed
 ``k - 1`` (the tracker's ``seed`` setting, and the Python, NumPy and torch global generators), so every
@@ -65,6 +73,8 @@ __all__ = [
     "EvalRun",
     "resolve_tracker",
     "track_sequence",
+    "warm_up",
+    "record_startup",
     "evaluate",
     "size_summary_line",
     "cli_main",
@@ -161,6 +171,7 @@ class Outcome:
     error: str = ""
     detail: str = ""
     skipped: bool = False
+    startup_s: float = 0.0  # the process's one-time start-up, paid before this task (first task only)
 
 
 def _failed(task: Task, error: str, detail: str = "") -> Outcome:
@@ -225,6 +236,72 @@ def track_sequence(tracker: Any, seq: Sequence) -> tuple[np.ndarray, np.ndarray,
     return boxes, times, states, scores
 
 
+# The factories whose first tracker this process has already built and run (see warm_up).
+_WARMED: set = set()
+STARTUP_FILE = "startup.json"
+WARM_UP_FRAMES = 2
+
+
+def _warm_key(factory: Any) -> Any:
+    try:
+        hash(factory)
+    except TypeError:
+        return id(factory)
+    return factory
+
+
+def warm_up(factory: Callable[[], Any], seq: Sequence, tracker: Any = None) -> float:
+    """Seconds to build a first tracker from ``factory`` and run it on ``seq``'s first frames.
+
+    Once per factory and process (0.0 afterwards): model loading, ONNX export and session creation
+    and first-call costs are paid here, not by the first timed sequence. ``tracker``: one already
+    built (its construction is then not counted; the caller times it). Frames are decoded before
+    the clock starts. The tracker is closed and dropped; process-wide caches (shared backbone
+    runners) stay warm for the trackers that follow. Boxes are unaffected: every timed tracker is
+    built and seeded afresh.
+    """
+    key = _warm_key(factory)
+    if key in _WARMED:
+        return 0.0
+    _WARMED.add(key)
+    init = np.asarray(seq.boxes[0], dtype=np.float64)
+    if not (np.all(np.isfinite(init)) and init[2] > 0 and init[3] > 0) or len(seq) < 1:
+        return 0.0  # track_sequence reports this sequence's problem
+    frames = [seq.frame(i) for i in range(min(len(seq), WARM_UP_FRAMES + 1))]
+    t0 = time.perf_counter()
+    t = factory() if tracker is None else tracker
+    try:
+        t.initialize(frames[0], init.copy())
+        for img in frames[1:]:
+            t.track(img)
+    finally:
+        close = getattr(t, "close", None)
+        if callable(close):
+            close()
+    return time.perf_counter() - t0
+
+
+def record_startup(folder: str | Path, seconds: float, where: str) -> None:
+    """Append one process's start-up ``seconds`` to ``folder/startup.json`` (kept across resumed runs)."""
+    path = Path(folder) / STARTUP_FILE
+    entries: list = []
+    try:
+        old = json.loads(path.read_text(encoding="utf-8"))
+        if isinstance(old, dict) and isinstance(old.get("processes"), list):
+            entries = old["processes"]
+    except (OSError, ValueError):
+        pass
+    entries.append({"seconds": round(float(seconds), 4), "where": where,
+                    "at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")})
+    doc = {
+        "what": "per process: building the first tracker and running it on the first "
+                f"{WARM_UP_FRAMES + 1} frames of its first sequence (model load, ONNX export and sessions, "
+                "first-call costs); not included in the per-frame times",
+        "processes": entries,
+    }
+    atomic_write_text(path, json.dumps(doc, indent=2) + "\n")
+
+
 def _save_tracker_config(tracker: Any, folder: Path) -> None:
     path = folder / "tracker_config.json"
     if path.exists():
@@ -245,6 +322,7 @@ def _execute(task: Task, factory: Callable[[], Any], seeded: bool) -> Outcome:
     seq = task.sequence
     try:
         seed = task.run - 1
+        startup = warm_up(factory, seq)
         if seeded:
             _seed(seed)
             for_run = getattr(factory, "for_run", None)
@@ -264,8 +342,8 @@ def _execute(task: Task, factory: Callable[[], Any], seeded: bool) -> Outcome:
         except ValueError:
             scores = {}
         return Outcome(
-            seq.name, task.run, True, runs=task.runs, frames=len(seq), seconds=float(times.sum()),
-            lost=sum(s == "lost" for s in states), scores=scores,
+            seq.name, task.run, True, runs=task.runs, frames=len(seq), seconds=float(times[1:].sum()),
+            lost=sum(s == "lost" for s in states), scores=scores, startup_s=startup,
         )
     except Exception as exc:  # one sequence's failure must not stop the others
         tb = traceback.format_exception(type(exc), exc, exc.__traceback__)
@@ -318,11 +396,12 @@ def _progress_line(k: int, n: int, o: Outcome) -> str:
         return f"{head}: finished earlier, skipped"
     if not o.ok:
         return f"{head}: FAILED: {o.error}"
-    fps = o.frames / o.seconds if o.seconds > 0 else float("nan")
+    fps = (o.frames - 1) / o.seconds if o.seconds > 0 else float("nan")
     s = o.scores
     metr = (f", P@20 {s['precision']:.3f} S@0.5 {s['success_rate']:.3f} AUC {s['auc']:.3f}"
             if "precision" in s else "")
-    return f"{head}: {o.frames} frames, {o.seconds:.1f} s ({fps:.1f} fps){metr}, lost {o.lost}"
+    start = f" (start-up {o.startup_s:.1f} s)" if o.startup_s > 0 else ""
+    return f"{head}: {o.frames} frames, {o.seconds:.1f} s ({fps:.1f} fps){start}{metr}, lost {o.lost}"
 
 
 def _send_quietly(conn: Any, message: Any) -> None:
@@ -499,6 +578,8 @@ def evaluate(
             results.append(o)
     for i, o in zip(pending_idx, results):
         outcomes[i] = o
+        if o.startup_s > 0:
+            record_startup(folder, o.startup_s, "worker" if workers > 1 and len(pending) > 1 else "in-process")
     return EvalRun(folder, [outcomes[i] for i in range(total)])
 
 
@@ -653,15 +734,22 @@ def cli_main(args: argparse.Namespace) -> int:
         raise ValueError(f"--output: cannot create {folder}: {exc.strerror or exc}") from None
     # Build one tracker now: a bad name, checkpoint or ONNX folder fails once, here, instead of once per
     # sequence, and its resolved configuration is saved before any sequence runs.
+    t0 = time.perf_counter()
     try:
         probe = spec()
     except ImportError as exc:
         raise RuntimeError(f"tracker {args.tracker!r} is not available in this installation: {exc}") from exc
+    built_s = time.perf_counter() - t0
     if spec.kind == "peer":
         settings["peer"] = probe.config
     _save_tracker_config(probe, folder)
+    in_process = args.workers <= 1 or len(sequences) * runs <= 1
+    if in_process and sequences:  # this process tracks: its start-up is the probe's, warmed up here
+        startup_s = built_s + warm_up(spec, sequences[0], tracker=probe)
     del probe
     atomic_write_text(folder / "settings.json", json.dumps(settings, indent=2) + "\n")
+    if in_process and sequences:
+        record_startup(folder, startup_s, "in-process")
     print(f"eval: {name} on {args.dataset} ({len(sequences)} sequences, {runs} run(s), "
           f"{args.workers} worker(s) x {threads} thread(s)) -> {folder}", flush=True)
 
@@ -679,6 +767,10 @@ def cli_main(args: argparse.Namespace) -> int:
         path = write_tracker_outputs(score, folder)
         o = score.overall
         fps = "-" if score.fps is None else f"{score.fps:.1f}"
+        extra = [f"init {score.init_ms:.0f} ms"] if score.init_ms is not None else []
+        if score.startup_s is not None:
+            extra.append(f"start-up {score.startup_s:.1f} s")
+        fps += f" ({', '.join(extra)})" if extra else ""
         print(f"{name} on {args.dataset}: P@20 {o.precision_score:.3f}  NP@0.2 {o.norm_precision_score:.3f}  "
               f"S@0.5 {o.success_rate:.3f}  AUC {o.auc:.3f}  FPS {fps}  ({len(scored)} sequences) -> {path}")
         print(size_summary_line(name, score.size))

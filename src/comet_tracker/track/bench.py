@@ -50,7 +50,8 @@ from ..config import parse_overrides
 from ..data.sequence import read_image
 from .tracker import StageTimings, Tracker, load_tracker
 
-__all__ = ["PassResult", "SequenceBench", "BenchReport", "run_bench", "format_report", "system_info", "cpu_model", "cli_main"]
+__all__ = ["PassResult", "SequenceBench", "BenchReport", "run_bench", "format_report", "system_info", "cpu_model",
+           "cpu_isa", "cli_main"]
 
 STAGES = ("decode",) + StageTimings.STAGES
 STAGE_LABELS = {"decode": "decode", "crop": "crop", "backbone": "backbone", "classifier": "classifier",
@@ -126,6 +127,12 @@ class SequenceBench:
     sequential: PassResult
     csrt: Optional[PassResult]
 
+    @property
+    def comet_cpu_ms(self) -> float:
+        """COMET's process CPU per frame, decoding excluded (the sequential pass: no stage overlaps)."""
+        q = self.sequential
+        return 1000.0 * (q.cpu_s - q.decode_cpu_s) / max(q.frames, 1)
+
     def idle_fps(self, cores: int) -> float:
         """Frame rate the measured CPU work allows on ``cores`` otherwise idle cores (see the module docstring)."""
         total_ms = self.sequential.cpu_ms  # decode included
@@ -158,6 +165,52 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine() or "unknown CPU"
 
 
+def _cpu_flags() -> set[str]:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.lower().startswith(("flags", "features")):
+                    return set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return set()
+
+
+def cpu_isa(flags: Optional[set[str]] = None) -> dict[str, str]:
+    """The vector instruction-set level of this CPU and of each runtime that runs our model.
+
+    ``hardware``: ``amx`` / ``avx512`` / ``avx2`` / ``sse`` (x86) or ``neon`` / the machine name,
+    from the CPU flags. ``torch``: the level ATen dispatches its kernels to (lowered by
+    ``ATEN_CPU_CAPABILITY``); ``onednn``: ``ONEDNN_MAX_CPU_ISA`` if set (oneDNN's cap for torch's
+    convolutions); ``onnxruntime``: it has no such switch and always uses the hardware level, so an
+    AVX2 emulation on an AVX-512 machine is partial (the backbone and the head's test stream still
+    run AVX-512 kernels there).
+    """
+    f = _cpu_flags() if flags is None else set(flags)
+    if {"amx_tile", "amx_bf16", "amx_int8"} & f:
+        hw = "amx"
+    elif "avx512f" in f:
+        hw = "avx512"
+    elif "avx2" in f:
+        hw = "avx2"
+    elif {"sse4_2", "sse2"} & f:
+        hw = "sse"
+    elif {"asimd", "neon"} & f:
+        hw = "neon"
+    else:
+        hw = platform.machine() or "unknown"
+    try:
+        aten = str(torch.backends.cpu.get_cpu_capability()).lower()
+    except Exception:  # an old torch
+        aten = "unknown"
+    return {
+        "hardware": hw,
+        "torch": aten,
+        "onednn": os.environ.get("ONEDNN_MAX_CPU_ISA", "").lower() or "hardware",
+        "onnxruntime": f"{hw} (no switch)",
+    }
+
+
 def usable_cores() -> int:
     """CPU cores this process may run on (affinity), else the logical core count."""
     try:
@@ -180,6 +233,7 @@ def system_info() -> dict[str, Any]:
         load = None
     return {
         "cpu": cpu_model(),
+        "isa": cpu_isa(),
         "logical_cores": os.cpu_count() or 1,
         "usable_cores": usable_cores(),
         "load_average": load,
@@ -497,6 +551,7 @@ def format_report(report: BenchReport) -> str:
         "comet-tracker bench",
         f"  CPU: {s['cpu']}  ({s['usable_cores']} usable of {s['logical_cores']} logical cores; "
         f"load average {s['load_average']})",
+        "  instruction set: " + ", ".join(f"{k} {v}" for k, v in s["isa"].items()),
         f"  torch {s['torch']} ({s['torch_threads']} threads), onnxruntime {s['onnxruntime']}, "
         f"opencv {s['opencv']}, python {s['python']}",
         f"  model: {report.model}",
@@ -528,13 +583,15 @@ def format_report(report: BenchReport) -> str:
         ]
         if r.csrt is not None:
             c = r.csrt
+            comet_cpu = r.comet_cpu_ms
+            csrt_cpu = 1000.0 * (c.cpu_s - c.decode_cpu_s) / max(c.frames, 1)
             lines += [
                 f"  CSRT   end-to-end {_fmt(c.fps)} fps, tracking only {_fmt(c.tracking_fps)} fps, "
                 f"CPU {_fmt(1000.0 * (c.cpu_s - c.decode_cpu_s) / max(c.frames, 1))} ms/frame (decode excluded); states {dict(c.states)}",
                 f"  speed ratio COMET/CSRT: end-to-end {_fmt(p.fps / c.fps, 2)}x, tracking only "
-                f"{_fmt(p.tracking_fps / c.tracking_fps, 2)}x (wall, same run, same frames); CPU per frame "
-                f"{_fmt(q.cpu_ms - q.decode_cpu_s * 1000.0 / max(q.frames, 1))} vs "
-                f"{_fmt(1000.0 * (c.cpu_s - c.decode_cpu_s) / max(c.frames, 1))} ms",
+                f"{_fmt(p.tracking_fps / c.tracking_fps, 2)}x (wall, same run, same frames)",
+                f"  CPU ms per frame, decode excluded, same run [{s['isa']['hardware']}]: COMET {_fmt(comet_cpu)}, "
+                f"CSRT {_fmt(csrt_cpu)} (COMET/CSRT {_fmt(comet_cpu / csrt_cpu, 2)}x)",
             ]
         else:
             lines.append("  CSRT: not available in this OpenCV build")
