@@ -51,6 +51,34 @@ def test_estimates_a_known_similarity_to_a_fraction_of_a_pixel(motion):
     np.testing.assert_allclose(apply_motion(m.matrix, pts), apply_motion(centre, pts), atol=0.5)
 
 
+def test_corners_are_carried_between_frames_and_stay_accurate(monkeypatch):
+    """The last estimate's inliers are the next frame's corners (no new detection while enough of
+    them remain), never inside the target's box, and the chained estimates stay exact."""
+    scene = _scene(3)
+    calls = []
+    real_gftt = cv2.goodFeaturesToTrack
+    monkeypatch.setattr(cv2, "goodFeaturesToTrack", lambda *a, **k: calls.append(1) or real_gftt(*a, **k))
+    est = CameraMotionEstimator()
+    pose = _sim(-W / 2, -H / 2)
+    est.reset(_view(scene, pose))
+    box = np.array([300.0, 170.0, 30.0, 24.0])
+    for k in range(6):
+        step = _sim(6.0 + k, -4.0)
+        pose = _then(step, pose)
+        m = est.estimate(_view(scene, pose), box)
+        assert m is not None
+        np.testing.assert_allclose(m.translation, step[:, 2], atol=0.3)
+        pts = est._points / est._scale  # carried corners, full-resolution pixels
+        cx, cy = box[:2] + box[2:] / 2
+        half = box[2:] * est.target_margin / 2
+        assert len(pts) >= est.max_corners // 2
+        assert not np.any((np.abs(pts[:, 0] - cx) < half[0] - 6) & (np.abs(pts[:, 1] - cy) < half[1] - 6))
+    assert len(calls) == 1  # detected once, on the first pair
+    est.reset(_view(scene, pose))  # a new sequence starts from fresh corners
+    est.estimate(_view(scene, _then(_sim(3.0, 3.0), pose)), box)
+    assert len(calls) == 2
+
+
 def test_the_target_does_not_pull_the_estimate_and_flat_frames_are_refused():
     scene = _scene(1)
     prev = _view(scene, _sim(-100, -50))
