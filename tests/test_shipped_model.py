@@ -44,6 +44,32 @@ def test_atom_baseline_is_bundled_and_verified():
     assert np.all(np.isfinite(out.box)) and out.state in ("tracked", "uncertain", "lost")
 
 
+def test_the_fast_preset_is_the_same_head_on_a_smaller_search_crop():
+    """``comet-lite0-fast``: comet-lite0's verified head, a 128 px crop covering 128/288 of the paper's
+    search area (the target keeps its trained pixel size), one Algorithm-2 step; overrides still win."""
+    fast, base = zoo.get_entry("comet-lite0-fast"), zoo.get_entry("comet-lite0")
+    assert (fast.head_file, fast.head_sha256) == (base.head_file, base.head_sha256)
+    tracker = load_tracker("comet-lite0-fast")
+    cfg = tracker.config
+    assert cfg.box_refinement_iter == 1 and cfg.camera_motion_compensation and cfg.redetection
+    assert cfg.max_scale_change == 1.05  # the head's card settings apply under the preset's
+    frames, box = _small_target_clip(4)
+    tracker.initialize(frames[0], box)
+    assert tracker.crop_size == 128
+    # the target covers the same crop pixels as in comet-lite0's 288 px crop
+    ref = load_tracker("comet-lite0", min_image_sample_size=288.0**2, max_image_sample_size=288.0**2,
+                       search_area_scale=5.0)  # the paper's crop
+    ref.initialize(frames[0], box)
+    in_crop = lambda t: float(np.sqrt(np.prod(t.target_sz))) / t.target_scale  # noqa: E731  (crop pixels)
+    assert ref.crop_size == 288 and in_crop(tracker) == pytest.approx(in_crop(ref), rel=1e-3)
+    for f in frames[1:4]:
+        out = tracker.track(f)
+        assert np.all(np.isfinite(out.box)) and out.state in ("tracked", "uncertain", "lost")
+    assert load_tracker("comet-lite0-fast", box_refinement_iter=5).config.box_refinement_iter == 5
+    card = zoo.bundled_weight_path("comet-lite0-fast.md").read_text()
+    assert "NanoTrack" in card and "AUC" in card and "ms" in card  # accuracy stated next to speed
+
+
 def test_load_tracker_refuses_a_tampered_bundled_head(monkeypatch):
     entry = zoo.get_entry("comet-lite0")
     fake = "0" * 64

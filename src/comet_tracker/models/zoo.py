@@ -95,14 +95,41 @@ ZOO: dict[str, ZooEntry] = {
             variant="comet",
             backbone="efficientnet_lite0",
             head_file="comet-lite0.safetensors",
-            # Recorded when the trained head is published into src/comet_tracker/weights/.
+            # recorded by scripts/publish_model.py (every entry of this head file)
             head_sha256="60232457eb1da81a0f9fbba1f016532252272e19ec37a928cf288ec0d598c2e1",
             licence=_LITE_LICENCE,
             training_data="see the model card (comet-lite0.json beside the weights)",
             # Beyond the paper, for drone video (README "Drone video"): chosen on generated clips that
-            # serve for nothing else; `--set camera_motion_compensation=false --set redetection=false`
-            # restores the paper's tracker.
-            tracker={"camera_motion_compensation": True, "redetection": True},
+            # serve for nothing else. Speed (README "Speed"): a 192 px search crop over 192/288 of the
+            # paper's search area (the target keeps the pixel size the head was trained at; 0.44x the
+            # backbone pixels) and two Algorithm-2 steps, chosen on the five held-out training videos
+            # (card). The paper's tracker: README "Speed" lists the --set values that restore it.
+            tracker={
+                "camera_motion_compensation": True, "redetection": True,
+                "min_image_sample_size": 192.0**2, "max_image_sample_size": 192.0**2,
+                "search_area_scale": 5.0 * 192.0 / 288.0, "box_refinement_iter": 2,
+            },
+        ),
+        ZooEntry(
+            name="comet-lite0-fast",
+            description="comet-lite0's head with a 128x128 search crop and one refinement step, for slower "
+                        "CPUs (card: weights/comet-lite0-fast.md)",
+            variant="comet",
+            backbone="efficientnet_lite0",
+            head_file="comet-lite0.safetensors",
+            # recorded by scripts/publish_model.py (every entry of this head file)
+            head_sha256="60232457eb1da81a0f9fbba1f016532252272e19ec37a928cf288ec0d598c2e1",
+            licence=_LITE_LICENCE,
+            training_data="comet-lite0's head (see comet-lite0.json beside the weights)",
+            # The search crop shrinks with the search area (128 / 288 of 5 target sizes), so the
+            # target keeps the pixel size the head was trained at and only the context shrinks;
+            # Algorithm 2 runs one step instead of five. Chosen on the five held-out training videos
+            # (--dataset-option canvas=true), see the card.
+            tracker={
+                "camera_motion_compensation": True, "redetection": True,
+                "min_image_sample_size": 128.0**2, "max_image_sample_size": 128.0**2,
+                "search_area_scale": 5.0 * 128.0 / 288.0, "box_refinement_iter": 1,
+            },
         ),
         ZooEntry(
             name="atom-lite0",
