@@ -130,7 +130,7 @@ def main() -> None:
     text = ZOO.read_text()
     pattern = re.compile(r'(head_file="' + re.escape(out.name) + r'",\s*\n(?:\s*#[^\n]*\n)*\s*head_sha256=)(None|"[0-9a-f]*")')
     new, count = pattern.subn(lambda m: m.group(1) + f'"{sha}"', text)
-    if count < 1:  # every zoo entry of this head file (a model and its presets) gets the new hash
+    if count != 1:
         raise SystemExit(f"could not find the head_sha256 line of {out.name} in {ZOO}; set it to {sha} by hand")
     ZOO.write_text(new)
     print(f"published {out} sha256 {sha}")

@@ -86,50 +86,49 @@ _R50_BACKBONE_HINT = (
     "or resnet50-11ad3fa6.pth"
 )
 
+
+def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int) -> ZooEntry:
+    """A preset of the bundled comet-lite0 head: its tracker settings differ, the file is the same.
+
+    Beyond the paper, for drone video (README "Drone video"): camera-motion compensation and
+    re-detection, chosen on generated clips that serve for nothing else. For speed (README "Speed"):
+    a ``crop`` px search crop covering ``crop / 288`` of the paper's search area of 5 target sizes,
+    so the target keeps the pixel size the head was trained at and only the context shrinks (the
+    backbone sees ``(crop / 288)**2`` of the paper's pixels), and ``refinement_steps`` Algorithm-2
+    steps instead of 5; chosen on the five held-out training videos (the cards). README "Speed" lists
+    the ``--set`` values that restore the paper's tracker.
+    """
+    return ZooEntry(
+        name=name,
+        description=description,
+        variant="comet",
+        backbone="efficientnet_lite0",
+        head_file="comet-lite0.safetensors",
+        # Recorded when the trained head is published into src/comet_tracker/weights/.
+        head_sha256="60232457eb1da81a0f9fbba1f016532252272e19ec37a928cf288ec0d598c2e1",
+        licence=_LITE_LICENCE,
+        training_data="see the model card (comet-lite0.json beside the weights)",
+        tracker={
+            "camera_motion_compensation": True, "redetection": True,
+            "min_image_sample_size": float(crop) ** 2, "max_image_sample_size": float(crop) ** 2,
+            "search_area_scale": 5.0 * crop / 288.0, "box_refinement_iter": int(refinement_steps),
+        },
+    )
+
+
 ZOO: dict[str, ZooEntry] = {
     e.name: e
     for e in (
-        ZooEntry(
-            name="comet-lite0",
-            description="COMET (MSAF + BAM + IoU/CLE heads) on EfficientNet-Lite0; the default, laptop-CPU model",
-            variant="comet",
-            backbone="efficientnet_lite0",
-            head_file="comet-lite0.safetensors",
-            # recorded by scripts/publish_model.py (every entry of this head file)
-            head_sha256="60232457eb1da81a0f9fbba1f016532252272e19ec37a928cf288ec0d598c2e1",
-            licence=_LITE_LICENCE,
-            training_data="see the model card (comet-lite0.json beside the weights)",
-            # Beyond the paper, for drone video (README "Drone video"): chosen on generated clips that
-            # serve for nothing else. Speed (README "Speed"): a 192 px search crop over 192/288 of the
-            # paper's search area (the target keeps the pixel size the head was trained at; 0.44x the
-            # backbone pixels) and two Algorithm-2 steps, chosen on the five held-out training videos
-            # (card). The paper's tracker: README "Speed" lists the --set values that restore it.
-            tracker={
-                "camera_motion_compensation": True, "redetection": True,
-                "min_image_sample_size": 192.0**2, "max_image_sample_size": 192.0**2,
-                "search_area_scale": 5.0 * 192.0 / 288.0, "box_refinement_iter": 2,
-            },
+        _comet_lite0(
+            "comet-lite0",
+            "COMET (MSAF + BAM + IoU/CLE heads) on EfficientNet-Lite0; the default, laptop-CPU model",
+            crop=192, refinement_steps=2,
         ),
-        ZooEntry(
-            name="comet-lite0-fast",
-            description="comet-lite0's head with a 128x128 search crop and one refinement step, for slower "
-                        "CPUs (card: weights/comet-lite0-fast.md)",
-            variant="comet",
-            backbone="efficientnet_lite0",
-            head_file="comet-lite0.safetensors",
-            # recorded by scripts/publish_model.py (every entry of this head file)
-            head_sha256="60232457eb1da81a0f9fbba1f016532252272e19ec37a928cf288ec0d598c2e1",
-            licence=_LITE_LICENCE,
-            training_data="comet-lite0's head (see comet-lite0.json beside the weights)",
-            # The search crop shrinks with the search area (128 / 288 of 5 target sizes), so the
-            # target keeps the pixel size the head was trained at and only the context shrinks;
-            # Algorithm 2 runs one step instead of five. Chosen on the five held-out training videos
-            # (--dataset-option canvas=true), see the card.
-            tracker={
-                "camera_motion_compensation": True, "redetection": True,
-                "min_image_sample_size": 128.0**2, "max_image_sample_size": 128.0**2,
-                "search_area_scale": 5.0 * 128.0 / 288.0, "box_refinement_iter": 1,
-            },
+        _comet_lite0(
+            "comet-lite0-fast",
+            "comet-lite0's head with a 128x128 search crop and one refinement step, for slower CPUs "
+            "(card: weights/comet-lite0-fast.md)",
+            crop=128, refinement_steps=1,
         ),
         ZooEntry(
             name="atom-lite0",
