@@ -379,7 +379,7 @@ def test_bench_command_prints_the_table(tmp_path):
 
     isa = cpu_isa()
     assert f"instruction set: hardware {isa['hardware']}, torch {isa['torch']}" in out
-    assert re.search(r"CPU ms per frame, decode excluded, same run \[\w+\]: COMET \d+\.\d, CSRT \d+\.\d "
+    assert re.search(r"CPU ms per frame, decode excluded, same run \[[\w, ]+\]: COMET \d+\.\d, CSRT \d+\.\d "
                      r"\(COMET/CSRT \d+\.\d\dx\)", out), out
     assert "overrides: box_refinement_iter=2" in out and "n=2 iterations" in out
     if "RANDOM WEIGHTS" not in out:  # the trained head is installed
@@ -397,6 +397,10 @@ def test_cpu_isa_levels_from_the_flags(monkeypatch):
     levels = cpu_isa({"avx512f"})
     assert levels["onednn"] == "avx2" and levels["onnxruntime"] == "avx512 (no switch)"
     assert levels["torch"] == torch.backends.cpu.get_cpu_capability().lower()
+    from comet_tracker.track.bench import _isa_label
+
+    assert _isa_label({"hardware": "avx512", "torch": "avx2"}) == "avx512, torch avx2"
+    assert _isa_label({"hardware": "avx2", "torch": "avx2"}) == "avx2"
 
 
 @pytest.mark.parametrize("overlap", [False, True])

@@ -544,6 +544,12 @@ def _fmt(v: float, digits: int = 1) -> str:
     return "-" if v is None or not math.isfinite(v) else f"{v:.{digits}f}"
 
 
+def _isa_label(isa: dict[str, str]) -> str:
+    """``avx512``, or ``avx512, torch avx2`` when torch is held below the hardware (an emulation)."""
+    hw, aten = isa.get("hardware", "?"), isa.get("torch", "?")
+    return hw if aten in (hw, "default", "unknown") else f"{hw}, torch {aten}"
+
+
 def format_report(report: BenchReport) -> str:
     """The human-readable table ``comet-tracker bench`` prints."""
     s = report.system
@@ -590,7 +596,7 @@ def format_report(report: BenchReport) -> str:
                 f"CPU {_fmt(1000.0 * (c.cpu_s - c.decode_cpu_s) / max(c.frames, 1))} ms/frame (decode excluded); states {dict(c.states)}",
                 f"  speed ratio COMET/CSRT: end-to-end {_fmt(p.fps / c.fps, 2)}x, tracking only "
                 f"{_fmt(p.tracking_fps / c.tracking_fps, 2)}x (wall, same run, same frames)",
-                f"  CPU ms per frame, decode excluded, same run [{s['isa']['hardware']}]: COMET {_fmt(comet_cpu)}, "
+                f"  CPU ms per frame, decode excluded, same run [{_isa_label(s['isa'])}]: COMET {_fmt(comet_cpu)}, "
                 f"CSRT {_fmt(csrt_cpu)} (COMET/CSRT {_fmt(comet_cpu / csrt_cpu, 2)}x)",
             ]
         else:
