@@ -113,6 +113,11 @@ PAPER_ATTRIBUTES: dict[str, tuple[str, ...]] = {
 }
 
 
+def _mean_ms(seconds: list[float]) -> Optional[float]:
+    """Mean of ``seconds`` in milliseconds; None for an empty list."""
+    return 1000.0 * float(np.mean(seconds)) if seconds else None
+
+
 @dataclass
 class SequenceScore:
     """One tracker on one sequence: curves averaged over runs, per-run frame errors, speed, and
@@ -131,7 +136,7 @@ class SequenceScore:
     @property
     def init_ms(self) -> Optional[float]:
         """Mean first-frame initialisation time over the runs (ms); None without time files."""
-        return 1000.0 * float(np.mean(self.init_seconds)) if self.init_seconds else None
+        return _mean_ms(self.init_seconds)
 
     @cached_property
     def size(self) -> SizeErrors:
@@ -162,8 +167,7 @@ class TrackerScore:
     @property
     def init_ms(self) -> Optional[float]:
         """Mean initialisation time over every run of every sequence (ms); None without time files."""
-        inits = [t for s in self.sequences.values() for t in s.init_seconds]
-        return 1000.0 * float(np.mean(inits)) if inits else None
+        return _mean_ms([t for s in self.sequences.values() for t in s.init_seconds])
 
     @cached_property
     def size(self) -> SizeErrors:

@@ -264,9 +264,11 @@ def warm_up(factory: Callable[[], Any], seq: Sequence, tracker: Any = None) -> f
     if key in _WARMED:
         return 0.0
     _WARMED.add(key)
-    init = np.asarray(seq.boxes[0], dtype=np.float64)
-    if not (np.all(np.isfinite(init)) and init[2] > 0 and init[3] > 0) or len(seq) < 1:
+    if len(seq) < 1:
         return 0.0  # track_sequence reports this sequence's problem
+    init = np.asarray(seq.boxes[0], dtype=np.float64)
+    if not (np.all(np.isfinite(init)) and init[2] > 0 and init[3] > 0):
+        return 0.0
     frames = [seq.frame(i) for i in range(min(len(seq), WARM_UP_FRAMES + 1))]
     t0 = time.perf_counter()
     t = factory() if tracker is None else tracker

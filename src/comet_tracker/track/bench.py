@@ -106,6 +106,11 @@ class PassResult:
         return 1000.0 * self.cpu_s / max(self.frames, 1)
 
     @property
+    def track_cpu_ms(self) -> float:
+        """Process CPU per frame, decoding excluded."""
+        return 1000.0 * (self.cpu_s - self.decode_cpu_s) / max(self.frames, 1)
+
+    @property
     def fps(self) -> float:
         """End-to-end frames per second (decoding included)."""
         return self.frames / self.wall_s if self.wall_s > 0 else float("nan")
@@ -126,12 +131,6 @@ class SequenceBench:
     pipeline: PassResult
     sequential: PassResult
     csrt: Optional[PassResult]
-
-    @property
-    def comet_cpu_ms(self) -> float:
-        """COMET's process CPU per frame, decoding excluded (the sequential pass: no stage overlaps)."""
-        q = self.sequential
-        return 1000.0 * (q.cpu_s - q.decode_cpu_s) / max(q.frames, 1)
 
     def idle_fps(self, cores: int) -> float:
         """Frame rate the measured CPU work allows on ``cores`` otherwise idle cores (see the module docstring)."""
@@ -589,11 +588,11 @@ def format_report(report: BenchReport) -> str:
         ]
         if r.csrt is not None:
             c = r.csrt
-            comet_cpu = r.comet_cpu_ms
-            csrt_cpu = 1000.0 * (c.cpu_s - c.decode_cpu_s) / max(c.frames, 1)
+            comet_cpu = q.track_cpu_ms  # the sequential pass: no stage overlaps
+            csrt_cpu = c.track_cpu_ms
             lines += [
                 f"  CSRT   end-to-end {_fmt(c.fps)} fps, tracking only {_fmt(c.tracking_fps)} fps, "
-                f"CPU {_fmt(1000.0 * (c.cpu_s - c.decode_cpu_s) / max(c.frames, 1))} ms/frame (decode excluded); states {dict(c.states)}",
+                f"CPU {_fmt(csrt_cpu)} ms/frame (decode excluded); states {dict(c.states)}",
                 f"  speed ratio COMET/CSRT: end-to-end {_fmt(p.fps / c.fps, 2)}x, tracking only "
                 f"{_fmt(p.tracking_fps / c.tracking_fps, 2)}x (wall, same run, same frames)",
                 f"  CPU ms per frame, decode excluded, same run [{_isa_label(s['isa'])}]: COMET {_fmt(comet_cpu)}, "

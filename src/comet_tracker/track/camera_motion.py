@@ -9,8 +9,10 @@ measures that image motion and the tracker moves its search centre with it befor
 Method (a few ms per 1280x720 frame on one core; ``benchmarks/camera_motion.py`` measures it):
 
 1. Both frames are downscaled so the longer side is ``max_side`` pixels and converted to grey: a
-   bilinear resize of the colour frame to twice that size, grey, then a 2x area average (the same
-   anti-aliasing as one area resize, at a third of the cost of converting the full frame).
+   nearest-neighbour resize of the colour frame to twice that size, grey, then a 2x area average
+   (each output pixel averages 4 samples of its source block: less anti-aliasing than one area
+   resize of the full grey frame, at under half its cost; the motion errors of
+   ``benchmarks/camera_motion.py`` did not change).
 2. Up to ``max_corners`` Shi-Tomasi corners are found in the previous frame, outside the target's box
    grown by ``target_margin`` (the target's own motion is not the camera's). The points that were
    RANSAC inliers of the last estimate are carried over as the next frame's corners (they are
@@ -97,7 +99,7 @@ class CameraMotionEstimator:
         h, w = image.shape[:2]
         self._scale = min(1.0, self.max_side / float(max(h, w)))
         size = (max(1, int(round(w * self._scale))), max(1, int(round(h * self._scale))))
-        if self._scale < 0.5:  # bilinear to twice the size, then a 2x area average (module docstring)
+        if self._scale < 0.5:  # nearest to twice the size, then a 2x area average (module docstring)
             image = cv2.resize(image, (2 * size[0], 2 * size[1]), interpolation=cv2.INTER_NEAREST)
         grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
         if grey.shape[1] != size[0] or grey.shape[0] != size[1]:
