@@ -231,7 +231,9 @@ def center_location_error(gt: ArrayLike, pred: ArrayLike, clamp: float | None = 
 def clip_box(box: ArrayLike, image_wh: tuple[float, float], min_size: float = 1.0) -> np.ndarray:
     """Clamp a box inside an image of size ``(W, H)``, keeping ``w, h >= min_size`` and finiteness.
 
-    Used for every box the tracker reports: the result always lies in ``[0, W] x [0, H]``.
+    The result always lies in ``[0, W] x [0, H]`` (a box larger than the image is shrunk to it and
+    shifted inside). The tracker reports boxes with ``track.tracker.clamp_to_image`` instead, which
+    intersects the box with the image (the part outside is cut, not shifted in).
     """
     b = np.asarray(box, dtype=np.float64).copy()
     W, H = float(image_wh[0]), float(image_wh[1])
