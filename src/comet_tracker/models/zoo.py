@@ -47,6 +47,9 @@ class ZooEntry:
         training_data: what the head was trained on.
         tracker: ``TrackerConfig`` overrides that belong to this model (applied before the card's and
             the caller's overrides).
+        state_file: a ``<name>.state.json`` inside ``comet_tracker/weights``: the calibrated lost
+            state fitted for the bundled head (:mod:`comet_tracker.track.state_model`), applied after
+            ``tracker`` when the bundled head is used.
     """
 
     name: str
@@ -63,6 +66,7 @@ class ZooEntry:
     licence: str = ""
     training_data: str = ""
     tracker: dict[str, Any] = field(default_factory=dict)
+    state_file: Optional[str] = None
 
     @property
     def bundled(self) -> bool:
@@ -113,6 +117,7 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int) 
             "min_image_sample_size": float(crop) ** 2, "max_image_sample_size": float(crop) ** 2,
             "search_area_scale": 5.0 * crop / 288.0, "box_refinement_iter": int(refinement_steps),
         },
+        state_file=None,  # STATEFILE
     )
 
 

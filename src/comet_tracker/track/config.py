@@ -210,6 +210,14 @@ class TrackerConfig:
             least ``redetect_min_iou`` for the target's box there (look-alikes abound in aerial
             video); the tracker then jumps to it and reports ``uncertain`` for that frame.
             ``False`` is the paper's behaviour (a local search only).
+        state_model: where ``TrackOutput.state`` and ``score`` come from. ``"classifier"`` (ATOM):
+            the classifier's flag (normal / hard negative -> tracked, uncertain, not found -> lost)
+            and its peak response. ``"calibrated"``: ``score`` is the probability that the box is on
+            the target from a logistic model of the frame's evidence (``state_weights``, one
+            intercept and one weight per :data:`comet_tracker.track.state_model.STATE_FEATURES`,
+            fitted on held-out videos by ``scripts/fit_state_model.py``); the state is ``"lost"``
+            below ``state_lost_below``, ``"tracked"`` from ``state_tracked_above``, else
+            ``"uncertain"``. Only what is reported changes: the boxes are the same either way.
 
     Runtime (how the same computation is executed; none changes the algorithm)
         backbone_backend: ``"auto"`` (ONNX Runtime on CPU when it works), ``"onnx"`` or ``"torch"``.
@@ -337,6 +345,10 @@ class TrackerConfig:
     redetect_tiles_per_frame: int = 2
     redetect_min_score: float = 0.35
     redetect_min_iou: float = 0.6
+    state_model: Literal["classifier", "calibrated"] = "classifier"
+    state_weights: tuple[float, ...] = ()
+    state_lost_below: float = 0.5
+    state_tracked_above: float = 0.8
     # -- runtime
     backbone_backend: Literal["auto", "onnx", "torch"] = "auto"
     backbone_threads: Optional[int] = None
@@ -410,6 +422,21 @@ class TrackerConfig:
             v = float(getattr(self, name))
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise ConfigError(f"{name}: expected a value in [0, 1], got {getattr(self, name)!r}")
+        if self.state_model not in ("classifier", "calibrated"):
+            raise ConfigError(f"state_model: expected 'classifier' or 'calibrated', got {self.state_model!r}")
+        if self.state_model == "calibrated":
+            from .state_model import STATE_FEATURES
+
+            weights = tuple(self.state_weights)
+            if len(weights) != len(STATE_FEATURES) + 1 or not all(math.isfinite(float(w)) for w in weights):
+                raise ConfigError(
+                    f"state_weights: state_model='calibrated' needs {len(STATE_FEATURES) + 1} finite weights "
+                    f"(an intercept, then one per feature: {', '.join(STATE_FEATURES)}), got {len(weights)}"
+                )
+        lo, hi = float(self.state_lost_below), float(self.state_tracked_above)
+        if not (0.0 <= lo <= hi <= 1.0):
+            raise ConfigError(f"state_lost_below and state_tracked_above: expected 0 <= lost_below <= tracked_above <= 1, "
+                              f"got {self.state_lost_below!r} and {self.state_tracked_above!r}")
         if not (0.0 < self.size_update_rate <= 1.0):
             raise ConfigError(f"size_update_rate: expected a value in (0, 1], got {self.size_update_rate!r}")
         if not (0.0 <= self.size_update_margin < 1.0):

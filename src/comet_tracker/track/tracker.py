@@ -19,6 +19,9 @@ Per frame (spec 4.11):
 
 ``state`` follows the classifier flag: normal / hard_negative -> ``"tracked"``, uncertain ->
 ``"uncertain"``, not_found -> ``"lost"`` (the previous box is kept and its low score reported).
+With ``state_model = "calibrated"`` the state and score come instead from a logistic model of the
+frame's evidence (:mod:`comet_tracker.track.state_model`); ``Tracker.state_features`` holds the
+last frame's evidence either way.
 
 Execution (``TrackerConfig`` runtime fields; the computation is the same either way): the backbone
 and the head's test stream run in ONNX Runtime, the refinement's box gradients are computed in
@@ -61,6 +64,7 @@ from .camera_motion import CameraMotionEstimator, MotionEstimate, apply_motion
 from .classifier import Localization, OnlineClassifier, augmented_crops
 from .config import TrackerConfig, round_crop_size, tracker_config_from_dict
 from .refine import RefineResult, jitter_boxes, refine_boxes
+from .state_model import StateEvidence, patch_correlation, state_features, state_of_probability, state_probability
 
 __all__ = [
     "TrackOutput",
@@ -615,8 +619,11 @@ class Tracker:
             self._camera_motion = None
             self.camera_motion = None
             self._virtual_pos = None
-            self._redetect_template = self._grey_patch(img, box) if cfg.redetection else None
+            first_patch = self._grey_patch(img, box)
+            self._redetect_template = first_patch if cfg.redetection else None
             self._recent_template = None
+            self._state_evidence = StateEvidence(first_area=float(box[2] * box[3]), first_patch=first_patch)
+            self.state_features = None
             if cfg.camera_motion_compensation:
                 self._camera_motion = CameraMotionEstimator(
                     max_side=cfg.cmc_max_side, max_corners=cfg.cmc_max_corners, min_inliers=cfg.cmc_min_inliers)
@@ -735,6 +742,9 @@ class Tracker:
                     due = self.frame_num + 1 + cfg.filter_update_delay
                     self._pending.append((due, self._submit(self._update_classifier, self.classifier, *args, training=True)))
                 self.frame_num += 1
+                # where the last box is expected now (moved with the camera; may lie beyond the frame)
+                self._predicted_centre = (self._virtual_pos if self._virtual_pos is not None else self.pos).copy()
+                predicted_sz = self.target_sz.copy()
                 if self._camera_motion is not None:
                     self._compensate_camera_motion(img)
                 pos_before = self.pos.copy()
@@ -756,8 +766,10 @@ class Tracker:
             flag = loc.flag
             refined: Optional[RefineResult] = None
             learn_pos = self.pos
+            jump_px = 0.0
             if flag != "not_found":
                 disp = np.asarray(loc.displacement, dtype=np.float64) * self.target_scale
+                jump_px = float(np.hypot(disp[0], disp[1]))
                 self.pos = self._clamp_position(self.pos + disp)
                 learn_pos = self.pos.copy()
                 if self.head is not None:
@@ -800,6 +812,7 @@ class Tracker:
         score = float(loc.score) if math.isfinite(loc.score) else 0.0
         box_out = self._motion_update(flag, pos_before)
         state = STATE_OF_FLAG[flag]
+        redetected = False
         if flag != "not_found":
             self._virtual_pos = None
         if flag == "not_found" and cfg.redetection and self.lost_frames >= cfg.redetect_after:
@@ -813,10 +826,22 @@ class Tracker:
                 self._held_box = None
                 self._virtual_pos = None
                 box_out, state = self._output_box(), "uncertain"
+                redetected = True
         elif (cfg.redetection and state == "tracked" and score >= cfg.redetect_min_score
               and self.frame_num % _RECENT_TEMPLATE_EVERY == 0):
             self._recent_template = self._grey_patch(img, box_out)
         self.last_score = score
+        iou = predicted_iou(refined.score) if refined is not None and refined.box is not None else None
+        self.state_features = state_features(
+            self._state_evidence, score=score, second_score=float(loc.second_score), flag=flag, predicted_iou=iou,
+            lost_frames=self.lost_frames, jump_px=jump_px,
+            box=box_out, predicted_box=np.concatenate([self._predicted_centre - predicted_sz / 2.0, predicted_sz]),
+            image_wh=self.image_wh, redetected=redetected,
+            appearance=patch_correlation(self._grey_patch(img, box_out), self._state_evidence.first_patch),
+        )
+        if cfg.state_model == "calibrated":
+            score = state_probability(cfg.state_weights, self.state_features)
+            state = state_of_probability(score, cfg.state_lost_below, cfg.state_tracked_above)
         out = TrackOutput(box_out, score, state)
         if cfg.debug:
             self.debug_info = {"frame": self.frame_num, "flag": flag, "localization": loc, "refinement": refined}
@@ -929,6 +954,7 @@ class Tracker:
         # While the target is lost, its position may leave the frame (a pan): it is followed
         # unclamped, so that when the view comes back the search region comes back with it.
         moved = apply_motion(est.matrix, self._virtual_pos if self._virtual_pos is not None else self.pos)
+        self._predicted_centre = moved
         self.pos = self._clamp_position(moved)
         self._virtual_pos = moved if (self.lost_frames > 0 and not np.array_equal(moved, self.pos)) else None
         if self._held_box is not None:
@@ -1140,6 +1166,14 @@ def load_tracker(
     layers: list[tuple[str, Mapping[str, Any]]] = []
     if entry is not None:
         layers.append((f"zoo entry {entry.name!r}", entry.tracker))
+        # the bundled head's fitted state model (not for another head, nor when ATOM's state is asked for)
+        if entry.state_file is not None and head is None and net is not None and overrides.get("state_model") != "classifier":
+            from .state_model import read_state_file
+
+            state = zoo.bundled_weight_path(entry.state_file)
+            if not state.is_file():
+                raise FileNotFoundError(f"model {entry.name!r}: its state model {state} is missing from the package")
+            layers.append((f"{state.name}", read_state_file(state)))
     card_tracker = card.get("tracker") or {}
     if not isinstance(card_tracker, Mapping):
         raise ValueError(f"{head_path}: model card 'tracker' must be a table of TrackerConfig fields")

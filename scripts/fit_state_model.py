@@ -1,0 +1,102 @@
+"""Fit a zoo model's calibrated lost state (maintainers' tool, not part of the package).
+
+    python scripts/fit_state_model.py --model comet-lite0 --root ../shared/data/train_crops \
+        --sequences uavdt_S1001,uav123_car14,... --dataset-option canvas=true \
+        --variant clean --variant occlusion=20 --variant out_of_view=20 ... \
+        --out src/comet_tracker/weights/comet-lite0.state.json
+
+Every ``--variant`` is one version of every sequence (``clean``, or ``+``-joined ``eval --perturb``
+items such as ``occlusion=20+camera_shake=10``); each is tracked once per ``--seeds`` seed with
+``state_model = "classifier"``, so the boxes are exactly the zoo model's. The logistic weights and the
+``lost`` threshold (:func:`comet_tracker.eval.state_fit.fit_state_model`) are written with their
+provenance and fit-set figures. Fit only on videos the model was not trained on, and never on the
+sets you report (``../shared/data/real``, ``real_b``): check those with ``eval`` afterwards.
+With ``--check FILE`` nothing is fitted: the model runs with FILE's settings and the reported state's
+precision, recall and score calibration on these variants are printed.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from comet_tracker import load_tracker
+from comet_tracker.config import parse_overrides
+from comet_tracker.data import load_dataset
+from comet_tracker.eval.perturb import parse_perturbations, perturb_sequence
+from comet_tracker.eval.state_fit import fit_state_model, run_many, summarize_states
+from comet_tracker.track.state_model import STATE_FEATURES, read_state_file
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--model", default="comet-lite0")
+    ap.add_argument("--dataset", default="folder")
+    ap.add_argument("--root", type=Path, required=True)
+    ap.add_argument("--sequences", default=None)
+    ap.add_argument("--dataset-option", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--variant", action="append", default=[], help="clean, or eval --perturb items joined by +")
+    ap.add_argument("--seeds", default="0", help="comma-separated tracker seeds")
+    ap.add_argument("--l2", type=float, default=1e-2)
+    ap.add_argument("--tracked-above", type=float, default=0.8)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="TrackerConfig overrides")
+    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--check", type=Path, default=None, help="a .state.json to measure instead of fitting")
+    ap.add_argument("--samples", type=Path, default=None, help="also save the collected frames (.npz)")
+    args = ap.parse_args(argv)
+
+    options = dict(parse_overrides(args.dataset_option))
+    base = load_dataset(args.dataset, args.root, sequences=args.sequences, **options)
+    variants = args.variant or ["clean"]
+    jobs = []
+    for v in variants:
+        perts = [] if v == "clean" else parse_perturbations(v.split("+"))
+        jobs += [(perturb_sequence(s, perts), v) for s in base]
+    seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+    overrides = dict(parse_overrides(args.set))
+    if args.check is not None:
+        overrides.update(read_state_file(args.check))
+    else:
+        overrides["state_model"] = "classifier"
+
+    def make(seed: int):
+        return load_tracker(args.model, seed=seed, **overrides)
+
+    samples = run_many(make, jobs, seeds, progress=lambda line: print(line, file=sys.stderr, flush=True))
+    if args.samples is not None:
+        np.savez(args.samples, X=samples.X, on_target=samples.on_target, scores=samples.scores,
+                 states=np.array(samples.states), sources=np.array(samples.sources))
+    if args.check is not None:
+        by_variant = {}
+        for v in variants:
+            idx = [i for i, src in enumerate(samples.sources) if src.split("|")[1] == v]
+            sub = type(samples)(samples.X[idx], samples.on_target[idx], samples.scores[idx],
+                                [samples.states[i] for i in idx], [samples.sources[i] for i in idx])
+            by_variant[v] = summarize_states(sub)
+        print(json.dumps({"overall": summarize_states(samples), "variants": by_variant}, indent=2))
+        return 0
+    fitted = fit_state_model(samples, l2=args.l2, tracked_above=args.tracked_above)
+    doc = {
+        "features": list(STATE_FEATURES),
+        "tracker": fitted["tracker"],
+        "fit": {
+            **fitted["fit"],
+            "model": args.model, "dataset": args.dataset, "root": args.root.name,
+            "sequences": sorted({s.name for s in base}), "dataset_options": options, "variants": variants,
+            "seeds": seeds, "l2": args.l2, "overrides": {k: v for k, v in overrides.items() if k != "state_model"},
+            "created_utc": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        },
+    }
+    text = json.dumps(doc, indent=2) + "\n"
+    if args.out is not None:
+        args.out.write_text(text, encoding="utf-8")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,149 @@
+"""Fitting and checking the calibrated lost state (:mod:`comet_tracker.track.state_model`).
+
+:func:`collect_state_samples` runs a tracker over sequences (perturbed or not) and keeps, for every
+frame after the first, the tracker's :attr:`~comet_tracker.track.tracker.Tracker.state_features`
+and the truth the ``lost`` state is scored against in ``eval`` (:func:`~.metrics.lost_state_counts`):
+the box is *on the target* when the target is visible and the box overlaps it with IoU of at least
+:data:`~.metrics.LOST_IOU`. :func:`fit_state_model` fits the logistic model and the ``lost``
+threshold to those samples; :func:`calibration_error` measures how well a score predicts the truth.
+``scripts/fit_state_model.py`` is the command line around them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Optional
+
+import numpy as np
+
+from ..data.sequence import Sequence
+from ..geometry import box_iou
+from ..track.state_model import STATE_FEATURES, choose_lost_threshold, fit_logistic
+from .metrics import LOST_IOU
+
+__all__ = ["StateSamples", "collect_state_samples", "fit_state_model", "calibration_error", "lost_precision_recall",
+           "summarize_states", "run_many"]
+
+
+@dataclass
+class StateSamples:
+    """Frames of tracking runs: features ``X (N, d)``, truth ``on_target (N,)``, and where each came from."""
+
+    X: np.ndarray = field(default_factory=lambda: np.zeros((0, len(STATE_FEATURES))))
+    on_target: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    scores: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the tracker's reported score
+    states: list[str] = field(default_factory=list)  # the tracker's reported state
+    sources: list[str] = field(default_factory=list)  # "<sequence>|<run label>" per frame
+
+    def extend(self, other: "StateSamples") -> None:
+        self.X = np.vstack([self.X, other.X])
+        self.on_target = np.concatenate([self.on_target, other.on_target])
+        self.scores = np.concatenate([self.scores, other.scores])
+        self.states += other.states
+        self.sources += other.sources
+
+    def __len__(self) -> int:
+        return int(self.on_target.shape[0])
+
+
+def _on_target(seq: Sequence, boxes: np.ndarray) -> np.ndarray:
+    gt = np.asarray(seq.boxes, np.float64)
+    vis = np.ones(len(seq), bool) if seq.visible is None else np.asarray(seq.visible, bool)
+    ok = vis & np.isfinite(gt).all(axis=1)
+    iou = np.zeros(len(seq))
+    if ok.any():
+        iou[ok] = box_iou(boxes[ok], gt[ok])
+    return ok & (iou >= LOST_IOU)
+
+
+def collect_state_samples(tracker: Any, seq: Sequence, label: str = "") -> StateSamples:
+    """Run ``tracker`` (a COMET-family :class:`~comet_tracker.track.tracker.Tracker`) over ``seq`` from
+    its first box and keep every later frame's evidence, reported score and state, and truth.
+
+    Raises ``ValueError`` when the tracker exposes no ``state_features`` or the first box is unusable.
+    """
+    init = np.asarray(seq.boxes[0], np.float64)
+    if not (np.isfinite(init).all() and init[2] > 0 and init[3] > 0):
+        raise ValueError(f"sequence {seq.name!r}: the first frame has no valid ground-truth box")
+    tracker.initialize(seq.frame(0), init)
+    n = len(seq)
+    boxes = np.full((n, 4), np.nan)
+    boxes[0] = init
+    feats, scores, states = [], [], []
+    for i in range(1, n):
+        out = tracker.track(seq.frame(i))
+        f = getattr(tracker, "state_features", None)
+        if f is None:
+            raise ValueError(f"{type(tracker).__name__} exposes no state_features: only COMET-family trackers can be fitted")
+        boxes[i] = np.asarray(out.box, np.float64)
+        feats.append(np.asarray(f, np.float64))
+        scores.append(float(out.score))
+        states.append(str(out.state))
+    if not feats:
+        return StateSamples()
+    return StateSamples(np.stack(feats), _on_target(seq, boxes)[1:], np.asarray(scores), states,
+                        [f"{seq.name}|{label}"] * len(feats))
+
+
+def calibration_error(p: np.ndarray, y: np.ndarray, bins: int = 10) -> dict[str, float]:
+    """Expected calibration error (``ece``: mean |accuracy - confidence| over equal-width bins of
+    ``p``, weighted by their frames) and Brier score of probabilities ``p`` for outcomes ``y``."""
+    p = np.clip(np.asarray(p, np.float64), 0.0, 1.0)
+    y = np.asarray(y, np.float64)
+    if p.size == 0:
+        return {"ece": float("nan"), "brier": float("nan")}
+    idx = np.minimum((p * bins).astype(int), bins - 1)
+    ece = 0.0
+    for b in range(bins):
+        m = idx == b
+        if m.any():
+            ece += m.mean() * abs(float(y[m].mean()) - float(p[m].mean()))
+    return {"ece": float(ece), "brier": float(np.mean((p - y) ** 2))}
+
+
+def lost_precision_recall(said_lost: np.ndarray, on_target: np.ndarray) -> tuple[float, float]:
+    """Precision and recall of ``lost`` against "not on the target" (NaN where undefined)."""
+    said, lost = np.asarray(said_lost, bool), ~np.asarray(on_target, bool)
+    tp = float((said & lost).sum())
+    return (tp / said.sum() if said.any() else float("nan"), tp / lost.sum() if lost.any() else float("nan"))
+
+
+def fit_state_model(samples: StateSamples, l2: float = 1e-2, tracked_above: float = 0.8) -> dict[str, Any]:
+    """Weights and thresholds for ``state_model = "calibrated"`` from ``samples``, with their fit-set figures.
+
+    Returns ``{"tracker": {state_* settings}, "fit": {frames, lost share, precision, recall, ece, brier}}``.
+    """
+    if len(samples) == 0:
+        raise ValueError("fit_state_model: no samples")
+    w = fit_logistic(samples.X, samples.on_target, l2=l2)
+    z = w[0] + samples.X @ w[1:]
+    p = 1.0 / (1.0 + np.exp(-np.clip(z, -30, 30)))
+    lost_below = min(choose_lost_threshold(p, samples.on_target), tracked_above)
+    precision, recall = lost_precision_recall(p < lost_below, samples.on_target)
+    return {
+        "tracker": {"state_model": "calibrated", "state_weights": [float(v) for v in w],
+                    "state_lost_below": float(lost_below), "state_tracked_above": float(tracked_above)},
+        "fit": {"frames": len(samples), "lost_share": float(1.0 - samples.on_target.mean()),
+                "lost_precision": precision, "lost_recall": recall, **calibration_error(p, samples.on_target)},
+    }
+
+
+def summarize_states(samples: StateSamples) -> dict[str, Any]:
+    """Precision/recall of the reported ``lost`` state and calibration of the reported score."""
+    precision, recall = lost_precision_recall(np.array([s == "lost" for s in samples.states], bool), samples.on_target)
+    return {"frames": len(samples), "lost_precision": precision, "lost_recall": recall,
+            **calibration_error(samples.scores, samples.on_target)}
+
+
+def run_many(make_tracker: Callable[[int], Any], sequences: Iterable[tuple[Sequence, str]], seeds: Iterable[int],
+             progress: Optional[Callable[[str], None]] = None) -> StateSamples:
+    """:func:`collect_state_samples` of every ``(sequence, label)`` with a tracker built per seed."""
+    out = StateSamples()
+    seeds = list(seeds)
+    for seq, label in sequences:
+        for seed in seeds:
+            part = collect_state_samples(make_tracker(seed), seq, f"{label}|seed={seed}")
+            out.extend(part)
+            if progress is not None:
+                progress(f"{seq.name} {label} seed {seed}: {len(part)} frames, "
+                         f"{int((~part.on_target).sum())} off the target")
+    return out

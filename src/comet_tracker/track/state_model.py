@@ -1,0 +1,217 @@
+"""A lost state that means something: the tracker's ``state`` and ``score`` from a calibrated model.
+
+ATOM's state is its classifier's flag (``target_not_found_threshold`` on the peak score): it is right
+when it says ``lost``, but it misses the frames where the box sits on something else (a look-alike
+the classifier also likes, a patch over the target, the last edge of a target leaving the view), and
+its score is a filter response, not a probability. With ``state_model = "calibrated"`` the tracker
+reports instead
+
+    score = P(the box is on the target | this frame's evidence)
+          = sigmoid(w0 + sum_i w_i * feature_i),
+
+a logistic model of the :data:`STATE_FEATURES` below (all computed from what the tracker already has
+each frame; no extra network pass), fitted on held-out videos with absent frames made by occlusion
+and out-of-view perturbations (``scripts/fit_state_model.py``; "on the target" = visible with IoU of
+at least 0.1, the definition ``eval`` scores the ``lost`` state against). The state follows:
+``"lost"`` below ``state_lost_below``, ``"tracked"`` at or above ``state_tracked_above``,
+``"uncertain"`` between. Nothing else in the tracker reads it: boxes are the same with either model.
+
+The weights of a zoo model ship beside its head (``weights/<model>.state.json``); ``--set
+state_model=classifier`` gives ATOM's flag-based state and score back.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping, Optional, Sequence as Seq
+
+import numpy as np
+
+__all__ = [
+    "STATE_FEATURES",
+    "StateEvidence",
+    "state_features",
+    "state_probability",
+    "state_of_probability",
+    "fit_logistic",
+    "choose_lost_threshold",
+    "patch_correlation",
+    "read_state_file",
+]
+
+STATE_FEATURES: tuple[str, ...] = (
+    "score",             # the classifier's peak response s1 (clipped to [-0.5, 1.5])
+    "score_drop",        # the running mean of s1 over the previous frames minus s1 (clipped to [-1, 1.5])
+    "distractor_ratio",  # second peak / first peak, s2 / s1 (clipped to [0, 2])
+    "flag_not_found",    # 1 when the classifier says not_found (s1 < target_not_found_threshold)
+    "flag_uncertain",    # 1 when it says uncertain (a distractor almost as strong, no clear winner)
+    "predicted_iou",     # the head's predicted IoU of Algorithm 2's box, in [0, 1] (0 when not refined)
+    "lost_frames",       # log(1 + consecutive frames the classifier has not found the target)
+    "jump",              # the localisation step, in target sizes (|displacement| / sqrt(w h), clipped to 4)
+    "outside",           # share of the box at the camera-motion-predicted position outside the frame
+    "redetected",        # 1 on the frame a re-detection jumped to a candidate
+    "appearance",        # normalised cross-correlation of the box's pixels with the first frame's target
+    "size_change",       # |log(box area / first box area)| (clipped to 3)
+)
+
+_SCORE_EMA = 0.3  # weight of the newest frame in score_drop's running mean
+
+
+@dataclass
+class StateEvidence:
+    """Per-sequence running state for :func:`state_features` (reset at ``initialize``)."""
+
+    score_mean: Optional[float] = None
+    first_area: float = 1.0
+    first_patch: Optional[np.ndarray] = None  # grey, the first frame's target
+
+
+def _clip(v: float, lo: float, hi: float) -> float:
+    return float(min(hi, max(lo, v))) if math.isfinite(v) else lo
+
+
+def state_features(
+    evidence: StateEvidence,
+    *,
+    score: float,
+    second_score: float,
+    flag: str,
+    predicted_iou: Optional[float],
+    lost_frames: int,
+    jump_px: float,
+    box: np.ndarray,
+    predicted_box: np.ndarray,
+    image_wh: tuple[int, int],
+    redetected: bool,
+    appearance: Optional[float],
+) -> np.ndarray:
+    """The :data:`STATE_FEATURES` of one frame, in that order; updates ``evidence``'s running mean.
+
+    ``box`` is the box reported this frame, ``predicted_box`` the previous box moved by the camera
+    motion (unclamped: it may lie partly or wholly beyond the frame edge), ``jump_px`` the
+    classifier's step in image pixels, ``appearance`` the correlation of the box's pixels with the
+    first frame's target (None when the box has too few pixels: counted as 0).
+    """
+    s1 = _clip(score, -0.5, 1.5)
+    mean = evidence.score_mean if evidence.score_mean is not None else s1
+    drop = _clip(mean - s1, -1.0, 1.5)
+    evidence.score_mean = (1.0 - _SCORE_EMA) * mean + _SCORE_EMA * s1
+    ratio = _clip(second_score / s1, 0.0, 2.0) if s1 > 1e-3 else 0.0
+    w, h = max(float(box[2]), 1.0), max(float(box[3]), 1.0)
+    W, H = image_wh
+    px, py, pw, ph = (float(v) for v in predicted_box)
+    pw, ph = max(pw, 1e-6), max(ph, 1e-6)
+    inside = max(0.0, min(px + pw, W) - max(px, 0.0)) * max(0.0, min(py + ph, H) - max(py, 0.0))
+    outside = 1.0 - inside / (pw * ph)
+    return np.array([
+        s1,
+        drop,
+        ratio,
+        1.0 if flag == "not_found" else 0.0,
+        1.0 if flag == "uncertain" else 0.0,
+        _clip(predicted_iou, 0.0, 1.0) if predicted_iou is not None else 0.0,
+        math.log1p(max(0, int(lost_frames))),
+        _clip(jump_px / math.sqrt(w * h), 0.0, 4.0),
+        _clip(outside, 0.0, 1.0),
+        1.0 if redetected else 0.0,
+        _clip(appearance, -1.0, 1.0) if appearance is not None else 0.0,
+        _clip(abs(math.log(w * h / max(evidence.first_area, 1e-6))), 0.0, 3.0),
+    ], dtype=np.float64)
+
+
+def patch_correlation(patch: Optional[np.ndarray], template: Optional[np.ndarray]) -> Optional[float]:
+    """Normalised cross-correlation of a grey ``patch`` resized to ``template``'s shape (None if either is missing)."""
+    import cv2
+
+    if patch is None or template is None:
+        return None
+    resized = cv2.resize(patch, (template.shape[1], template.shape[0]), interpolation=cv2.INTER_AREA)
+    a = resized.astype(np.float32) - float(resized.mean())
+    b = template.astype(np.float32) - float(template.mean())
+    den = float(np.sqrt((a * a).sum() * (b * b).sum()))
+    return float((a * b).sum() / den) if den > 1e-6 else 0.0
+
+
+def state_probability(weights: Seq[float], features: np.ndarray) -> float:
+    """``sigmoid(w0 + w . features)``: the calibrated probability that the box is on the target."""
+    w = np.asarray(weights, dtype=np.float64)
+    z = float(w[0] + np.dot(w[1:], features))
+    return 1.0 / (1.0 + math.exp(-z)) if z >= 0 else math.exp(z) / (1.0 + math.exp(z))
+
+
+def state_of_probability(p: float, lost_below: float, tracked_above: float) -> str:
+    """``"lost"`` below ``lost_below``, ``"tracked"`` from ``tracked_above``, ``"uncertain"`` between."""
+    if p < lost_below:
+        return "lost"
+    return "tracked" if p >= tracked_above else "uncertain"
+
+
+def fit_logistic(X: np.ndarray, y: np.ndarray, l2: float = 1e-2, iterations: int = 50) -> np.ndarray:
+    """L2-regularised logistic regression by Newton's method: ``[w0, w_1..w_d]`` for ``P(y=1 | x)``.
+
+    ``l2`` penalises the feature weights (not the intercept) per sample, so its strength does not
+    depend on how many frames were collected. Raises ``ValueError`` when ``y`` holds one class only.
+    """
+    X = np.asarray(X, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64).reshape(-1)
+    if X.ndim != 2 or X.shape[0] != y.shape[0] or X.shape[0] == 0:
+        raise ValueError(f"fit_logistic: expected X (N, d) and y (N,), got {X.shape} and {y.shape}")
+    if y.min() == y.max():
+        raise ValueError("fit_logistic: the samples hold one class only; add frames where the target is lost")
+    n, d = X.shape
+    A = np.hstack([np.ones((n, 1)), X])
+    w = np.zeros(d + 1)
+    reg = np.full(d + 1, l2 * n)
+    reg[0] = 0.0
+    for _ in range(iterations):
+        p = 1.0 / (1.0 + np.exp(-np.clip(A @ w, -30, 30)))
+        grad = A.T @ (p - y) + reg * w
+        hess = (A * (p * (1 - p))[:, None]).T @ A + np.diag(reg) + 1e-9 * np.eye(d + 1)
+        step = np.linalg.solve(hess, grad)
+        w -= step
+        if float(np.abs(step).max()) < 1e-8:
+            break
+    return w
+
+
+def choose_lost_threshold(p: np.ndarray, on_target: np.ndarray) -> float:
+    """The ``lost_below`` threshold that maximises min(precision, recall) of ``lost`` on these frames.
+
+    ``p``: calibrated probabilities; ``on_target``: the truth (True = the box is on the target).
+    """
+    p = np.asarray(p, dtype=np.float64)
+    lost = ~np.asarray(on_target, dtype=bool)
+    if not lost.any():
+        return 0.5
+    best, best_t = -1.0, 0.5
+    for t in np.linspace(0.05, 0.95, 91):
+        said = p < t
+        if not said.any():
+            continue
+        tp = float((said & lost).sum())
+        worst = min(tp / said.sum(), tp / lost.sum())
+        if worst > best + 1e-12:
+            best, best_t = worst, float(t)
+    return best_t
+
+
+def read_state_file(path: str | Path) -> dict[str, Any]:
+    """The ``tracker`` settings of a ``<model>.state.json`` file (weights and thresholds), checked.
+
+    The file records the feature names it was fitted with; a file whose names differ from
+    :data:`STATE_FEATURES` (fitted by another version) is an error rather than a silently wrong state.
+    """
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: cannot read the state model: {exc}") from None
+    if not isinstance(doc, Mapping) or list(doc.get("features", [])) != list(STATE_FEATURES):
+        raise ValueError(f"{path}: the state model's features {doc.get('features') if isinstance(doc, Mapping) else None} "
+                         f"are not this version's {list(STATE_FEATURES)}; refit it with scripts/fit_state_model.py")
+    tracker = doc.get("tracker")
+    if not isinstance(tracker, Mapping):
+        raise ValueError(f"{path}: expected a 'tracker' table of state_* settings")
+    return dict(tracker)

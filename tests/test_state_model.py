@@ -1,0 +1,177 @@
+"""The calibrated lost state: features, the logistic fit, thresholds, the state file and the tracker's use of them."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from comet_tracker.config import ConfigError
+from comet_tracker.eval.state_fit import (
+    StateSamples, calibration_error, collect_state_samples, fit_state_model, lost_precision_recall,
+)
+from comet_tracker.track.config import TrackerConfig
+from comet_tracker.track.state_model import (
+    STATE_FEATURES, StateEvidence, choose_lost_threshold, fit_logistic, patch_correlation, read_state_file,
+    state_features, state_of_probability, state_probability,
+)
+from comet_tracker.track.tracker import STATE_OF_FLAG, Tracker
+
+from test_track_tracker import frames_with_target, quick
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+FEATURE = {name: i for i, name in enumerate(STATE_FEATURES)}
+
+
+def _features(**kw):
+    args = dict(score=0.8, second_score=0.2, flag="normal", predicted_iou=0.7, lost_frames=0, jump_px=0.0,
+                box=np.array([100.0, 100.0, 20.0, 10.0]), predicted_box=np.array([100.0, 100.0, 20.0, 10.0]),
+                image_wh=(640, 480), redetected=False, appearance=0.5)
+    args.update(kw)
+    ev = kw.pop("evidence", None) or StateEvidence(first_area=200.0)
+    args.pop("evidence", None)
+    return state_features(ev, **args)
+
+
+def test_features_measure_what_they_name():
+    f = _features()
+    assert f.shape == (len(STATE_FEATURES),)
+    assert f[FEATURE["score"]] == pytest.approx(0.8)
+    assert f[FEATURE["distractor_ratio"]] == pytest.approx(0.25)
+    assert f[FEATURE["predicted_iou"]] == pytest.approx(0.7)
+    assert f[FEATURE["outside"]] == 0.0 and f[FEATURE["size_change"]] == pytest.approx(0.0)
+    # a predicted box whose left 15 of 20 px lie beyond the frame edge: 75 % outside
+    f = _features(predicted_box=np.array([-15.0, 100.0, 20.0, 10.0]))
+    assert f[FEATURE["outside"]] == pytest.approx(0.75)
+    # a step of 2 target sizes (sqrt(40*20) px each), 3 lost frames, a box of 4x the first area
+    f = _features(jump_px=2 * math.sqrt(800.0), lost_frames=3, box=np.array([0.0, 0.0, 40.0, 20.0]), flag="not_found")
+    assert f[FEATURE["jump"]] == pytest.approx(2.0)
+    assert f[FEATURE["lost_frames"]] == pytest.approx(math.log(4.0))
+    assert f[FEATURE["size_change"]] == pytest.approx(math.log(4.0))
+    assert f[FEATURE["flag_not_found"]] == 1.0 and f[FEATURE["flag_uncertain"]] == 0.0
+    # non-finite inputs never leak out
+    f = _features(score=float("nan"), predicted_iou=None, appearance=None)
+    assert np.isfinite(f).all()
+
+
+def test_score_drop_is_against_the_running_mean_of_earlier_frames():
+    ev = StateEvidence(first_area=200.0)
+    assert _features(evidence=ev, score=0.9)[FEATURE["score_drop"]] == 0.0  # the first frame sets the mean
+    assert _features(evidence=ev, score=0.3)[FEATURE["score_drop"]] == pytest.approx(0.6)
+    # the mean moved 30 % towards 0.3: 0.72
+    assert _features(evidence=ev, score=0.72)[FEATURE["score_drop"]] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_patch_correlation():
+    rng = np.random.default_rng(0)
+    t = (rng.random((12, 16)) * 255).astype(np.uint8)
+    assert patch_correlation(t, t) == pytest.approx(1.0)
+    assert patch_correlation(255 - t, t) == pytest.approx(-1.0, abs=1e-5)
+    assert patch_correlation(None, t) is None
+    assert patch_correlation(np.full((5, 5), 7, np.uint8), t) == 0.0  # flat: no evidence either way
+
+
+def test_fit_logistic_recovers_the_weights_that_made_the_data():
+    rng = np.random.default_rng(1)
+    X = rng.normal(size=(20000, 3))
+    w = np.array([0.5, 2.0, -1.0, 0.0])
+    p = 1.0 / (1.0 + np.exp(-(w[0] + X @ w[1:])))
+    y = rng.random(len(p)) < p
+    fitted = fit_logistic(X, y, l2=0.0)
+    assert np.allclose(fitted, w, atol=0.1), fitted
+    assert state_probability(fitted, X[0]) == pytest.approx(1.0 / (1.0 + np.exp(-(fitted[0] + X[0] @ fitted[1:]))))
+    with pytest.raises(ValueError, match="one class"):
+        fit_logistic(X, np.ones(len(X), bool))
+
+
+def test_threshold_and_states():
+    p = np.array([0.05, 0.1, 0.2, 0.7, 0.8, 0.95])
+    on = np.array([False, False, False, True, True, True])
+    t = choose_lost_threshold(p, on)
+    assert 0.2 < t <= 0.7
+    assert lost_precision_recall(p < t, on) == (1.0, 1.0)
+    assert state_of_probability(0.1, 0.3, 0.8) == "lost"
+    assert state_of_probability(0.5, 0.3, 0.8) == "uncertain"
+    assert state_of_probability(0.8, 0.3, 0.8) == "tracked"
+
+
+def test_calibration_error():
+    y = np.array([1, 0, 1, 0], float)
+    assert calibration_error(np.full(4, 0.5), y)["ece"] == pytest.approx(0.0)
+    assert calibration_error(np.full(4, 0.9), y)["ece"] == pytest.approx(0.4)
+    assert calibration_error(y, y) == {"ece": 0.0, "brier": 0.0}
+
+
+def test_config_checks_the_state_model():
+    n = len(STATE_FEATURES) + 1
+    TrackerConfig(state_model="calibrated", state_weights=tuple([0.0] * n))
+    with pytest.raises(ConfigError, match="state_weights"):
+        TrackerConfig(state_model="calibrated")
+    with pytest.raises(ConfigError, match="state_weights"):
+        TrackerConfig(state_model="calibrated", state_weights=tuple([float("nan")] * n))
+    with pytest.raises(ConfigError, match="state_lost_below"):
+        TrackerConfig(state_lost_below=0.9, state_tracked_above=0.5)
+    with pytest.raises(ConfigError, match="state_model"):
+        TrackerConfig(state_model="oracle")
+
+
+def test_state_file_must_match_this_version_features(tmp_path):
+    good = {"features": list(STATE_FEATURES), "tracker": {"state_model": "calibrated"}}
+    (tmp_path / "a.json").write_text(json.dumps(good))
+    assert read_state_file(tmp_path / "a.json") == {"state_model": "calibrated"}
+    (tmp_path / "b.json").write_text(json.dumps({**good, "features": list(STATE_FEATURES)[:-1]}))
+    with pytest.raises(ValueError, match="refit"):
+        read_state_file(tmp_path / "b.json")
+    with pytest.raises(ValueError, match="cannot read"):
+        read_state_file(tmp_path / "missing.json")
+
+
+def test_the_calibrated_state_reports_the_model_and_leaves_the_boxes_alone(lite0):
+    """Same boxes as ATOM's state; score = sigmoid of the weights on the frame's features; state from the thresholds."""
+    frames, boxes = frames_with_target(7)
+    n = len(STATE_FEATURES) + 1
+    w = np.zeros(n)
+    w[0], w[1 + FEATURE["score"]] = -2.0, 4.0  # p = sigmoid(4 s1 - 2)
+    runs = {}
+    for model in ("classifier", "calibrated"):
+        tr = Tracker(lite0, None, quick(use_iou_net=False, state_model=model, state_weights=tuple(w) if model == "calibrated" else (),
+                                       state_lost_below=0.3, state_tracked_above=0.7))
+        tr.initialize(frames[0], boxes[0])
+        outs, feats = [], []
+        for f in frames[1:]:
+            outs.append(tr.track(f))
+            feats.append(tr.state_features.copy())
+        runs[model] = (outs, feats)
+    (a, fa), (b, fb) = runs["classifier"], runs["calibrated"]
+    for oa, ob, f in zip(a, b, fb):
+        assert np.array_equal(oa.box, ob.box)
+        assert oa.state in STATE_OF_FLAG.values()
+        s1 = f[FEATURE["score"]]
+        assert oa.score == pytest.approx(s1, abs=1e-9) or s1 in (-0.5, 1.5)
+        p = 1.0 / (1.0 + math.exp(-(4.0 * s1 - 2.0)))
+        assert ob.score == pytest.approx(p)
+        assert ob.state == ("lost" if p < 0.3 else "tracked" if p >= 0.7 else "uncertain")
+    assert np.allclose(np.stack(fa), np.stack(fb))
+
+
+def test_collected_samples_mark_hidden_frames_off_the_target(lite0):
+    from comet_tracker.data.sequence import Sequence
+
+    frames, boxes = frames_with_target(8)
+    visible = np.ones(8, bool)
+    visible[5:] = False
+    seq = Sequence("toy", [], boxes, visible=visible, loader=lambda i: frames[i], num_frames=8)
+    tr = Tracker(lite0, None, quick(use_iou_net=False))
+    s = collect_state_samples(tr, seq, "clean")
+    assert len(s) == 7 and s.X.shape == (7, len(STATE_FEATURES))
+    assert not s.on_target[4:].any()  # frames 5-7 are hidden
+    assert s.on_target[:4].all()  # the toy target is easy: tracked while visible
+    fitted = fit_state_model(s, l2=1e-2)
+    assert fitted["tracker"]["state_model"] == "calibrated" and len(fitted["tracker"]["state_weights"]) == len(STATE_FEATURES) + 1
+    assert fitted["fit"]["frames"] == 7
+    both = StateSamples()
+    both.extend(s)
+    both.extend(s)
+    assert len(both) == 14 and both.sources[0] == "toy|clean"
