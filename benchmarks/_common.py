@@ -1,5 +1,5 @@
 """What the benchmark scripts share: timing (the machine description printed with every number is
-``comet_tracker.track.bench.cpu_model``, the same one ``comet-tracker bench`` and the model cards use).
+``comet_tracker.hardware.cpu_model``, the same one ``comet-tracker bench`` and the model cards use).
 
 Imported as ``_common`` by the scripts beside it (run as ``python benchmarks/<name>.py``).
 """

@@ -17,7 +17,7 @@ from _common import time_ms
 
 from comet_tracker.models import BackboneRunner, build_backbone, list_backbones
 from comet_tracker.models.backbone_runtime import onnxruntime_available
-from comet_tracker.track.bench import cpu_model
+from comet_tracker.hardware import cpu_model
 
 
 def main() -> None:

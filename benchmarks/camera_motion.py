@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     from comet_tracker.data.sequence import Sequence
     from comet_tracker.demo import demo_sequence
     from comet_tracker.eval.perturb import Perturbation, perturb_sequence
-    from comet_tracker.track.bench import cpu_model
+    from comet_tracker.hardware import cpu_model
     from comet_tracker.track.camera_motion import CameraMotionEstimator, apply_motion
 
     seqs = load_dataset("folder", args.real) if args.real is not None else [demo_sequence()]

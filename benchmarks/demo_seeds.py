@@ -21,7 +21,7 @@ from comet_tracker.config import parse_overrides
 from comet_tracker.demo import DEMO_FRAMES, demo_sequence
 from comet_tracker.eval.metrics import sequence_curves
 from comet_tracker.eval.peers import create_peer
-from comet_tracker.track.bench import cpu_model
+from comet_tracker.hardware import cpu_model
 
 
 def _seeds(text: str) -> list[int]:

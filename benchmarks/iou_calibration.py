@@ -62,7 +62,7 @@ def main(argv: list[str]) -> int:
         load_model,
         result_to_dict,
     )
-    from comet_tracker.track.bench import cpu_model
+    from comet_tracker.hardware import cpu_model
 
     t_start = time.perf_counter()
     try:

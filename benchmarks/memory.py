@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import comet_tracker
     from comet_tracker import load_tracker
-    from comet_tracker.track.bench import cpu_model
+    from comet_tracker.hardware import cpu_model
 
     imported = rss_mb()
     seq, where = _sequence(args.real)

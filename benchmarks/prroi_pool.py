@@ -14,7 +14,7 @@ import torch
 from _common import time_ms
 
 from comet_tracker.ops import prroi_pool2d, prroi_pool2d_grouped
-from comet_tracker.track.bench import cpu_model
+from comet_tracker.hardware import cpu_model
 
 
 def _random_boxes(gen: torch.Generator, shape: tuple[int, ...], crop: float, device: torch.device) -> torch.Tensor:

@@ -2,7 +2,7 @@
 
     python benchmarks/track_speed.py [--model NAME|PATH] [--frames N] [--threads T] [--device D] [--real DIR]
 
-See ``comet_tracker.track.bench`` for what is measured and how.
+See ``comet_tracker.eval.speed`` for what is measured and how.
 """
 import sys
 

@@ -26,7 +26,8 @@ import numpy as np
 
 from comet_tracker.config import parse_overrides
 from comet_tracker.data.sequence import read_image
-from comet_tracker.track.bench import cpu_model, folder_sources, load_bench_tracker, synthetic_sources
+from comet_tracker.eval.speed import folder_sources, load_bench_tracker, synthetic_sources
+from comet_tracker.hardware import cpu_model
 
 
 def parse_variant(text: str) -> dict:

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import torch
 
-from comet_tracker.track.bench import cpu_model
+from comet_tracker.hardware import cpu_model
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -22,7 +22,7 @@ import torch
 
 from comet_tracker.config import parse_overrides
 from comet_tracker.models.checkpoint import load_head, save_head
-from comet_tracker.track.bench import cpu_model
+from comet_tracker.hardware import cpu_model
 from comet_tracker.track.config import tracker_config_from_dict
 
 REPO = Path(__file__).resolve().parents[1]

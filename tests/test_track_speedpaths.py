@@ -375,7 +375,7 @@ def test_bench_command_prints_the_table(tmp_path):
         assert word in out, word
     assert "10 tracked frames" in out
     # the instruction-set level the model runs at, and COMET's and CSRT's CPU ms from the same run
-    from comet_tracker.track.bench import cpu_isa
+    from comet_tracker.hardware import cpu_isa
 
     isa = cpu_isa()
     assert f"instruction set: hardware {isa['hardware']}, torch {isa['torch']}" in out
@@ -387,7 +387,7 @@ def test_bench_command_prints_the_table(tmp_path):
 
 
 def test_cpu_isa_levels_from_the_flags(monkeypatch):
-    from comet_tracker.track.bench import cpu_isa
+    from comet_tracker.hardware import cpu_isa
 
     assert cpu_isa({"sse2", "avx2", "fma"})["hardware"] == "avx2"
     assert cpu_isa({"avx2", "avx512f", "avx512bw"})["hardware"] == "avx512"
@@ -397,7 +397,7 @@ def test_cpu_isa_levels_from_the_flags(monkeypatch):
     levels = cpu_isa({"avx512f"})
     assert levels["onednn"] == "avx2" and levels["onnxruntime"] == "avx512 (no switch)"
     assert levels["torch"] == torch.backends.cpu.get_cpu_capability().lower()
-    from comet_tracker.track.bench import _isa_label
+    from comet_tracker.eval.speed import _isa_label
 
     assert _isa_label({"hardware": "avx512", "torch": "avx2"}) == "avx512, torch avx2"
     assert _isa_label({"hardware": "avx2", "torch": "avx2"}) == "avx2"

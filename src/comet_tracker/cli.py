@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 from typing import Callable, Sequence
 
-from . import __version__
+from ._version import __version__
 
 Handler = Callable[[argparse.Namespace], int]
 
@@ -116,7 +116,7 @@ def add_bench(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--real", type=Path, default=None, help="also time a folder dataset (e.g. ../shared/data/real)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=_TRACKER_SET_HELP)
-    p.set_defaults(func=_dispatch("comet_tracker.track.bench"))
+    p.set_defaults(func=_dispatch("comet_tracker.eval.speed"))
 
 
 def add_models(sub: argparse._SubParsersAction) -> None:

@@ -53,7 +53,7 @@ from typing import Any, Callable, Optional, Sequence as Seq
 
 import numpy as np
 
-from .. import __version__
+from .._version import __version__
 from ..config import parse_overrides
 from ..data.annotations import BrokenSequence
 from ..data.sequence import Sequence

@@ -29,7 +29,7 @@ from typing import Any, Mapping, Union
 import torch
 from torch import Tensor
 
-from .. import __version__
+from .._version import __version__
 from ..config import ConfigError, from_dict, to_dict
 from ..files import atomic_write_bytes, sha256_file
 from .comet_net import CometNet, NetworkConfig

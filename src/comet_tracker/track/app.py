@@ -158,7 +158,7 @@ def cli_main(args: argparse.Namespace) -> int:
     """
     import torch
 
-    from .. import __version__
+    from .._version import __version__
     from ..config import parse_overrides, to_dict
     from ..data.video import BackgroundVideoWriter, open_source
     from ..files import atomic_write_text, check_output_dir

@@ -30,7 +30,7 @@ import torch
 
 from ..files import atomic_write_text, fsync_dir
 
-from .. import __version__
+from .._version import __version__
 
 __all__ = [
     "CHECKPOINT_DIR",
