@@ -15,7 +15,6 @@ from comet_tracker.geometry import (
     box_iou,
     center_error,
     center_location_error,
-    clip_box,
     crop_transform,
     cxcywh_to_xywh,
     generate_proposals,
@@ -390,10 +389,7 @@ def test_zero_proposals():
     assert p.shape == (0, 4) and i.shape == (0,)
 
 
-def test_validate_box_and_clip_box():
+def test_validate_box():
     validate_box(torch.tensor([[0.0, 0.0, 1.0, 2.0]]))
     with pytest.raises(ValueError, match="boxes"):
         validate_box(torch.tensor([[0.0, 0.0, 0.0, 2.0]]), "boxes")
-    clipped = clip_box([-5.0, 90.0, 30.0, 40.0], (100, 100))
-    assert clipped[0] == 0 and clipped[1] + clipped[3] <= 100 and clipped[2] == 30
-    np.testing.assert_array_equal(clip_box([np.nan, np.nan, np.nan, np.nan], (50, 40)), [0, 0, 1, 1])

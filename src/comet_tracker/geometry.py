@@ -34,7 +34,6 @@ __all__ = [
     "center_error",
     "normalized_center_error",
     "center_location_error",
-    "clip_box",
     "CropTransform",
     "crop_transform",
     "sample_crop",
@@ -226,23 +225,6 @@ def center_location_error(gt: ArrayLike, pred: ArrayLike, clamp: float | None = 
     if clamp is not None:
         cle = cle.clamp(-clamp, clamp) if isinstance(cle, torch.Tensor) else np.clip(cle, -clamp, clamp)
     return cle
-
-
-def clip_box(box: ArrayLike, image_wh: tuple[float, float], min_size: float = 1.0) -> np.ndarray:
-    """Clamp a box inside an image of size ``(W, H)``, keeping ``w, h >= min_size`` and finiteness.
-
-    The result always lies in ``[0, W] x [0, H]`` (a box larger than the image is shrunk to it and
-    shifted inside). The tracker reports boxes with ``track.tracker.clamp_to_image`` instead, which
-    intersects the box with the image (the part outside is cut, not shifted in).
-    """
-    b = np.asarray(box, dtype=np.float64).copy()
-    W, H = float(image_wh[0]), float(image_wh[1])
-    min_w, min_h = min(min_size, W), min(min_size, H)
-    b[..., 2] = np.clip(np.nan_to_num(b[..., 2], nan=min_w), min_w, W)
-    b[..., 3] = np.clip(np.nan_to_num(b[..., 3], nan=min_h), min_h, H)
-    b[..., 0] = np.clip(np.nan_to_num(b[..., 0], nan=0.0), 0.0, W - b[..., 2])
-    b[..., 1] = np.clip(np.nan_to_num(b[..., 1], nan=0.0), 0.0, H - b[..., 3])
-    return b
 
 
 # --------------------------------------------------------------------------------------------------

@@ -118,7 +118,7 @@ from typing import Any, Iterable, Literal, Optional, Sequence
 
 import numpy as np
 
-from ..geometry import box_iou
+from ..geometry import box_iou, center_error, normalized_center_error
 
 __all__ = [
     "PRECISION_THRESHOLDS",
@@ -320,9 +320,8 @@ def frame_errors(
     # Clip: for equal boxes, (x + w) - x can round above w, and an IoU of 1 + 1ulp would pass the
     # threshold 1.0 (got10k clips too).
     iou = np.clip(np.asarray(box_iou(safe_p, safe_g), dtype=np.float64), 0.0, 1.0)
-    d = (safe_p[:, :2] + 0.5 * safe_p[:, 2:]) - (safe_g[:, :2] + 0.5 * safe_g[:, 2:])
-    ce = np.sqrt((d**2).sum(axis=1))
-    nce = np.sqrt(((d / safe_g[:, 2:]) ** 2).sum(axis=1))
+    ce = np.asarray(center_error(safe_p, safe_g), dtype=np.float64)
+    nce = np.asarray(normalized_center_error(safe_p, safe_g), dtype=np.float64)
     # No prediction on a valid frame: fail everything.
     iou[~has_pred] = -1.0
     ce[~has_pred] = np.inf

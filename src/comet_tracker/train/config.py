@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Mapping, Optional, Sequence
 
-from ..config import ConfigError, dump_toml, from_dict, load_toml, parse_overrides, to_dict
+from ..config import ConfigError, dump_toml, from_dict, load_toml, parse_overrides
 from ..geometry import DEFAULT_SIGMA_FACTORS
 
 __all__ = [
@@ -403,11 +403,6 @@ def resolve_root(ds: DatasetConfig, cli_roots: Mapping[str, Path]) -> Optional[P
     if not root.exists():
         raise FileNotFoundError(f"dataset {key!r}: root folder does not exist: {root}")
     return root
-
-
-def config_summary(cfg: TrainConfig) -> dict[str, Any]:
-    """Plain-dict form of the config (for JSON files and checkpoint cards)."""
-    return to_dict(cfg)
 
 
 def dump_train_toml(cfg: TrainConfig) -> str:
