@@ -175,3 +175,17 @@ def test_collected_samples_mark_hidden_frames_off_the_target(lite0):
     both.extend(s)
     both.extend(s)
     assert len(both) == 14 and both.sources[0] == "toy|clean"
+
+
+def test_the_default_model_ships_its_fitted_state_and_atom_s_is_one_setting_away():
+    from comet_tracker import load_tracker
+    from comet_tracker.models.zoo import bundled_weight_path, get_entry
+
+    entry = get_entry("comet-lite0")
+    assert entry.state_file is not None
+    settings = read_state_file(bundled_weight_path(entry.state_file))  # features match this version
+    tr = load_tracker("comet-lite0")
+    assert tr.config.state_model == "calibrated"
+    assert list(tr.config.state_weights) == pytest.approx(settings["state_weights"])
+    assert 0.0 < tr.config.state_lost_below <= tr.config.state_tracked_above < 1.0
+    assert load_tracker("comet-lite0", state_model="classifier").config.state_model == "classifier"

@@ -91,7 +91,7 @@ _R50_BACKBONE_HINT = (
 )
 
 
-def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int) -> ZooEntry:
+def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, state_file: Optional[str] = None) -> ZooEntry:
     """A preset of the bundled comet-lite0 head: its tracker settings differ, the file is the same.
 
     Beyond the paper, for drone video (README "Drone video"): camera-motion compensation and
@@ -117,7 +117,7 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int) 
             "min_image_sample_size": float(crop) ** 2, "max_image_sample_size": float(crop) ** 2,
             "search_area_scale": 5.0 * crop / 288.0, "box_refinement_iter": int(refinement_steps),
         },
-        state_file=None,  # STATEFILE
+        state_file=state_file,
     )
 
 
@@ -127,7 +127,7 @@ ZOO: dict[str, ZooEntry] = {
         _comet_lite0(
             "comet-lite0",
             "COMET (MSAF + BAM + IoU/CLE heads) on EfficientNet-Lite0; the default, laptop-CPU model",
-            crop=192, refinement_steps=2,
+            crop=192, refinement_steps=2, state_file="comet-lite0.state.json",
         ),
         _comet_lite0(
             "comet-lite0-fast",
