@@ -23,8 +23,11 @@ class TrackOutput(NamedTuple):
 
     Attributes:
         box: ``(4,)`` float64 xywh in image pixels, finite, inside the image, w and h >= 1.
-        score: the tracker's confidence; for COMET and ATOM the classifier's peak response (about 1
-            on a confident match; below ``target_not_found_threshold`` (0.25) when the target is lost).
+        score: the tracker's confidence. COMET with ``state_model = "calibrated"`` (the bundled
+            ``comet-lite0``): the probability, in [0, 1], that the box is on the target (visible,
+            IoU >= 0.1), from a model fitted on held-out videos. ``state_model = "classifier"`` (ATOM,
+            and the other zoo models): the classifier's peak response (about 1 on a confident match;
+            below ``target_not_found_threshold`` (0.25) when the target is lost).
         state: ``"tracked"``, ``"uncertain"`` or ``"lost"``.
     """
 

@@ -58,6 +58,7 @@ from torch import Tensor
 
 from ..config import ConfigError
 from ..data.sequence import to_rgb
+from ..devices import resolve_device
 from ..geometry import CropTransform, as_box, sample_crop
 from ..protocol import TrackOutput
 from .camera_motion import CameraMotionEstimator, MotionEstimate, apply_motion
@@ -264,22 +265,6 @@ def default_backbone_threads() -> int:
     except (AttributeError, OSError):
         cores = os.cpu_count() or 1
     return max(1, min(4, cores, torch.get_num_threads()))
-
-
-def resolve_device(device: str | torch.device) -> torch.device:
-    """``device`` as a ``torch.device``; ``ValueError`` for a malformed name or an unavailable accelerator."""
-    try:
-        dev = torch.device(device)
-    except (RuntimeError, TypeError, ValueError):
-        raise ValueError(f"device: expected a torch device such as 'cpu', 'cuda' or 'cuda:1', got {device!r}") from None
-    if dev.type == "cuda":
-        if not torch.cuda.is_available():
-            raise ValueError(f"device: {device!r} requested but CUDA is not available in this torch build / machine")
-        if dev.index is not None and dev.index >= torch.cuda.device_count():
-            raise ValueError(f"device: {device!r} requested but only {torch.cuda.device_count()} CUDA device(s) exist")
-    elif dev.type == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
-        raise ValueError(f"device: {device!r} requested but MPS is not available")
-    return dev
 
 
 def _tree_mean0(x: Any) -> Any:

@@ -52,6 +52,7 @@ import torch
 from torch import Tensor, nn
 
 from ..config import ConfigError, save_json, to_dict
+from ..devices import default_device, resolve_device
 from ..files import atomic_open, check_output_dir
 from .checkpointing import (
     HEAD_FILE,
@@ -166,16 +167,10 @@ def dist_env() -> DistEnv:
     )
 
 
-def resolve_device(requested: Optional[str], env: DistEnv) -> torch.device:
-    """``--device`` or the default (CUDA when available); under DDP each rank takes its local GPU."""
-    name = requested or ("cuda" if torch.cuda.is_available() else "cpu")
-    try:
-        device = torch.device(name)
-    except RuntimeError:
-        raise ValueError(f"--device: not a torch device: {name!r} (e.g. cpu, cuda, cuda:1)") from None
+def training_device(requested: Optional[str], env: DistEnv) -> torch.device:
+    """``--device`` or the default (CUDA when available), checked; under DDP each rank takes its local GPU."""
+    device = resolve_device(requested or default_device(), "--device")
     if device.type == "cuda":
-        if not torch.cuda.is_available():
-            raise ValueError("--device cuda: CUDA is not available on this machine; use --device cpu")
         if env.distributed and device.index is None:
             device = torch.device("cuda", env.local_rank)
         torch.cuda.set_device(device)
@@ -536,7 +531,7 @@ class _Run:
 
     def __init__(self, cfg: TrainConfig, output: Path, roots: Mapping[str, Path], resume: bool, device: Optional[str]) -> None:
         self.env = dist_env()
-        self.device = resolve_device(device, self.env)
+        self.device = training_device(device, self.env)
         _init_process_group(self.env, self.device)
         self.cfg = cfg
         self.out = Path(output)
