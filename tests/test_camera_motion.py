@@ -184,3 +184,44 @@ def test_redetection_does_not_jump_to_a_lookalike():
     out = _run(frames, redetection=True)
     assert all(o.state == "lost" for o in out[29:]), [(o.state, o.score) for o in out[29:]]
     assert all(np.hypot(*(o.box[:2] - [480, 250])) > 100 for o in out[29:])
+
+
+def _pan_clip(lookalike: bool):
+    """A still target in a textured scene; the view pans it out of the left edge (20 px/frame), holds,
+    and pans back. With ``lookalike`` a copy of the target sits in the scene where the view's left
+    edge is while the target is out of view."""
+    scene = _scene(5)
+    target = np.zeros((14, 14, 3), np.uint8)
+    target[2:12, 2:12] = (250, 40, 40)
+    scene[H - 7:H + 7, W - 7:W + 7] = target  # at the scene's centre
+    if lookalike:
+        scene[H - 7:H + 7, W + 360 - 7:W + 360 + 7] = target
+    pan = [0.0] + [-20.0 * k for k in range(1, 20)] + [-380.0] * 8 + [-380.0 + 20.0 * k for k in range(1, 20)]
+    frames = [_view(scene, _sim(-W / 2 + dx, -H / 2)) for dx in pan]
+    centres = np.array([[W / 2 + dx, H / 2] for dx in pan])
+    return frames, centres
+
+
+@pytest.mark.parametrize("lookalike", [False, True])
+def test_a_target_panned_out_of_view_is_lost_until_the_view_returns(lookalike):
+    from comet_tracker.models.backbones import build_backbone
+    from comet_tracker.track.tracker import Tracker, TrackerConfig
+
+    torch.manual_seed(0)
+    frames, centres = _pan_clip(lookalike)
+    backbone = build_backbone("efficientnet_lite0")
+    t = Tracker(backbone, None, TrackerConfig(use_iou_net=False, camera_motion_compensation=True,
+                                              out_of_view_veto=True, redetection=True, seed=0))
+    t.initialize(frames[0], [centres[0, 0] - 7, centres[0, 1] - 7, 14, 14])
+    wholly_out = (centres[:, 0] + 7 < 0)
+    for i in range(1, len(frames)):
+        out = t.track(frames[i])
+        c = out.box[:2] + out.box[2:] / 2
+        if wholly_out[i]:
+            assert out.state == "lost", (i, out)
+            if lookalike:  # never on the copy that stays in view
+                assert np.hypot(*(c - (centres[i] + [360, 0]))) > 20, (i, c)
+        elif i >= 2 and not wholly_out[i - 2] and not wholly_out[i - 1]:
+            assert np.hypot(*(c - centres[i])) < 5 or centres[i, 0] < 7, (i, c, centres[i])
+    # back in view at the end of the pan: found again where it is
+    assert np.hypot(*(c - centres[-1])) < 5 and out.state != "lost"

@@ -202,6 +202,12 @@ class TrackerConfig:
             ``False`` is the paper's behaviour.
         cmc_max_side, cmc_max_corners, cmc_min_inliers: the estimator's working size (longer side,
             px), the number of corners followed, and the RANSAC inliers it needs to trust a frame.
+        out_of_view_veto: with ``camera_motion_compensation``, a frame where the camera's motion
+            carries the last box wholly out of the frame is a lost frame whatever the classifier
+            finds inside it (the target cannot be there; a look-alike can): nothing is learnt, the
+            search follows the predicted position beyond the edge, and re-detection waits until
+            the prediction comes back into view or ``out_of_view_patience`` lost frames have passed
+            (in case the motion estimate drifted). ``False`` lets the classifier decide, as ATOM.
         redetection: once the target has been lost for ``redetect_after`` frames, search the rest of
             the frame too: search-region tiles at the target's scale, nearest first, growing to the
             whole frame, ``redetect_tiles_per_frame`` of them per lost frame (each costs one backbone
@@ -340,6 +346,8 @@ class TrackerConfig:
     cmc_max_side: int = 256
     cmc_max_corners: int = 80
     cmc_min_inliers: int = 12
+    out_of_view_veto: bool = False
+    out_of_view_patience: int = 90
     redetection: bool = False
     redetect_after: int = 5
     redetect_tiles_per_frame: int = 2
@@ -417,6 +425,7 @@ class TrackerConfig:
         _count("cmc_max_corners", self.cmc_max_corners, minimum=4)
         _count("cmc_min_inliers", self.cmc_min_inliers, minimum=3)
         _count("redetect_after", self.redetect_after, minimum=1)
+        _count("out_of_view_patience", self.out_of_view_patience)
         _count("redetect_tiles_per_frame", self.redetect_tiles_per_frame, minimum=1)
         for name in ("redetect_min_score", "redetect_min_iou"):
             v = float(getattr(self, name))

@@ -38,6 +38,7 @@ __all__ = [
     "fit_logistic",
     "choose_lost_threshold",
     "patch_correlation",
+    "outside_share",
     "read_state_file",
 ]
 
@@ -66,6 +67,15 @@ class StateEvidence:
     score_mean: Optional[float] = None
     first_area: float = 1.0
     first_patch: Optional[np.ndarray] = None  # grey, the first frame's target
+
+
+def outside_share(box: np.ndarray, image_wh: tuple[int, int]) -> float:
+    """The share of ``box`` (xywh, possibly beyond the frame) that lies outside a ``W x H`` frame."""
+    W, H = image_wh
+    x, y, w, h = (float(v) for v in box)
+    w, h = max(w, 1e-6), max(h, 1e-6)
+    inside = max(0.0, min(x + w, W) - max(x, 0.0)) * max(0.0, min(y + h, H) - max(y, 0.0))
+    return min(1.0, max(0.0, 1.0 - inside / (w * h)))
 
 
 def _clip(v: float, lo: float, hi: float) -> float:
@@ -100,11 +110,7 @@ def state_features(
     evidence.score_mean = (1.0 - _SCORE_EMA) * mean + _SCORE_EMA * s1
     ratio = _clip(second_score / s1, 0.0, 2.0) if s1 > 1e-3 else 0.0
     w, h = max(float(box[2]), 1.0), max(float(box[3]), 1.0)
-    W, H = image_wh
-    px, py, pw, ph = (float(v) for v in predicted_box)
-    pw, ph = max(pw, 1e-6), max(ph, 1e-6)
-    inside = max(0.0, min(px + pw, W) - max(px, 0.0)) * max(0.0, min(py + ph, H) - max(py, 0.0))
-    outside = 1.0 - inside / (pw * ph)
+    outside = outside_share(predicted_box, image_wh)
     return np.array([
         s1,
         drop,

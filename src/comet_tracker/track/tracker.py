@@ -65,7 +65,9 @@ from .camera_motion import CameraMotionEstimator, MotionEstimate, apply_motion
 from .classifier import Localization, OnlineClassifier, augmented_crops
 from .config import TrackerConfig, round_crop_size, tracker_config_from_dict
 from .refine import RefineResult, jitter_boxes, refine_boxes
-from .state_model import StateEvidence, patch_correlation, state_features, state_of_probability, state_probability
+from .state_model import (
+    StateEvidence, outside_share, patch_correlation, state_features, state_of_probability, state_probability,
+)
 
 __all__ = [
     "TrackOutput",
@@ -732,6 +734,12 @@ class Tracker:
                 predicted_sz = self.target_sz.copy()
                 if self._camera_motion is not None:
                     self._compensate_camera_motion(img)
+                predicted_box = np.concatenate([self._predicted_centre - predicted_sz / 2.0, predicted_sz])
+                # the camera carried the last box wholly out of view: the target cannot be in this frame
+                out_of_view = (cfg.out_of_view_veto and self._camera_motion is not None
+                               and outside_share(predicted_box, self.image_wh) >= 1.0)
+                if out_of_view:
+                    self._virtual_pos = self._predicted_centre.copy()
                 pos_before = self.pos.copy()
                 T = self._crop_transform()
                 crop = self._to_tensor(sample_crop(img, T)[None])
@@ -748,6 +756,8 @@ class Tracker:
                     loc = clf.localize(clf.scores(z, self._score_filter), tuple(self.target_sz / self.target_scale), self.crop_size)
                 else:
                     loc = Localization("normal", (0.0, 0.0), self.last_score)
+                if out_of_view:
+                    loc = Localization("not_found", (0.0, 0.0), 0.0, 0.0)
             flag = loc.flag
             refined: Optional[RefineResult] = None
             learn_pos = self.pos
@@ -800,7 +810,8 @@ class Tracker:
         redetected = False
         if flag != "not_found":
             self._virtual_pos = None
-        if flag == "not_found" and cfg.redetection and self.lost_frames >= cfg.redetect_after:
+        if (flag == "not_found" and cfg.redetection and self.lost_frames >= cfg.redetect_after
+                and not (out_of_view and self.lost_frames <= cfg.out_of_view_patience)):
             with tm.stage("classifier"), torch.no_grad(), _torch_threads(cfg.small_op_threads):
                 found = self._redetect(img)
             if found is not None:
@@ -820,7 +831,7 @@ class Tracker:
         self.state_features = state_features(
             self._state_evidence, score=score, second_score=float(loc.second_score), flag=flag, predicted_iou=iou,
             lost_frames=self.lost_frames, jump_px=jump_px,
-            box=box_out, predicted_box=np.concatenate([self._predicted_centre - predicted_sz / 2.0, predicted_sz]),
+            box=box_out, predicted_box=predicted_box,
             image_wh=self.image_wh, redetected=redetected,
             appearance=patch_correlation(self._grey_patch(img, box_out), self._state_evidence.first_patch),
         )
