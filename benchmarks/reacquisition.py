@@ -37,6 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plot", type=Path, default=None,
                     help="also plot IoU per frame of SEQUENCE for every matching folder (PNG)")
     ap.add_argument("--sequence", default=None, help="the sequence to plot (default: the first)")
+    ap.add_argument("--per-sequence", action="store_true", help="also print every episode's outcome")
     args = ap.parse_args(argv)
 
     from comet_tracker.data import load_dataset
@@ -73,15 +74,22 @@ def main(argv: list[str] | None = None) -> int:
                         delays.append(hit[0] - stop)
                     last = hit[0] if hit else end
                     run_len = 0
+                    was_false = False
                     for t in range(start, last):
                         bad = states[t] == "tracked" and iou[t] < 0.1
                         run_len = run_len + 1 if bad else 0
                         if run_len >= 3:
                             false += 1
+                            was_false = True
                             break
                     hidden = [t for t in range(start, stop) if not seq.visible[t]]
                     if hidden:
                         lost_share.append(np.mean([states[t] == "lost" for t in hidden]))
+                    if args.per_sequence:
+                        print(f"  {folder.name} {seq.name} run {run.run}: frames {start}-{stop}, "
+                              f"{'re-acquired after ' + str(hit[0] - stop) if hit else 'not re-acquired'}"
+                              f"{', FALSE re-acquisition' if was_false else ''}, "
+                              f"lost on {np.mean([states[t] == 'lost' for t in hidden]) if hidden else float('nan'):.0%} of the hidden frames")
         if episodes:
             rows.append((folder.name, episodes, reacquired / episodes, false / episodes,
                          float(np.median(delays)) if delays else float("nan"), float(np.mean(lost_share)) if lost_share else float("nan")))

@@ -189,3 +189,22 @@ def test_the_default_model_ships_its_fitted_state_and_atom_s_is_one_setting_away
     assert list(tr.config.state_weights) == pytest.approx(settings["state_weights"])
     assert 0.0 < tr.config.state_lost_below <= tr.config.state_tracked_above < 1.0
     assert load_tracker("comet-lite0", state_model="classifier").config.state_model == "classifier"
+
+
+@pytest.mark.parametrize("gate", [False, True])
+def test_a_frame_the_state_model_disbelieves_is_not_learnt_from(lite0, gate):
+    """Weights that call every frame lost: with state_gates_learning the classifier stores no new
+    sample (its memory holds the first frame's only); without it, ATOM's flag decides as before."""
+    frames, boxes = frames_with_target(7)
+    w = np.zeros(len(STATE_FEATURES) + 1)
+    w[0] = -10.0  # p ~ 5e-5 on every frame
+    tr = Tracker(lite0, None, quick(use_iou_net=False, overlap_stages=False, state_model="calibrated",
+                                   state_weights=tuple(w), state_gates_learning=gate))
+    tr.initialize(frames[0], boxes[0])
+    first = tr.classifier.num_stored
+    outs = [tr.track(f) for f in frames[1:]]
+    assert all(o.state == "lost" for o in outs)
+    if gate:
+        assert tr.classifier.num_stored == first
+    else:
+        assert tr.classifier.num_stored == first + len(outs)  # the toy target is found on every frame

@@ -223,7 +223,12 @@ class TrackerConfig:
             intercept and one weight per :data:`comet_tracker.track.state_model.STATE_FEATURES`,
             fitted on held-out videos by ``scripts/fit_state_model.py``); the state is ``"lost"``
             below ``state_lost_below``, ``"tracked"`` from ``state_tracked_above``, else
-            ``"uncertain"``. Only what is reported changes: the boxes are the same either way.
+            ``"uncertain"``. Only what is reported changes: the boxes are the same either way,
+            unless ``state_gates_learning``.
+        state_gates_learning: with the calibrated state, a frame whose probability is below
+            ``state_lost_below`` is not learnt from (no classifier memory sample, no hard-negative
+            update, no re-detection template), whatever the classifier's flag: a patch over the
+            target, or a look-alike the tracker slid onto, does not become the target's appearance.
 
     Runtime (how the same computation is executed; none changes the algorithm)
         backbone_backend: ``"auto"`` (ONNX Runtime on CPU when it works), ``"onnx"`` or ``"torch"``.
@@ -357,6 +362,7 @@ class TrackerConfig:
     state_weights: tuple[float, ...] = ()
     state_lost_below: float = 0.5
     state_tracked_above: float = 0.8
+    state_gates_learning: bool = False
     # -- runtime
     backbone_backend: Literal["auto", "onnx", "torch"] = "auto"
     backbone_threads: Optional[int] = None

@@ -779,11 +779,20 @@ class Tracker:
                         refined = self._refine(test, T, update_scale)
                     if cfg.use_iounet_pos_for_learning:
                         learn_pos = self.pos.copy()
+            # A found target's evidence is complete here (its box is final), so the calibrated state
+            # can keep a frame the model does not believe out of the classifier's memory.
+            believed = True
+            if flag != "not_found":
+                # lost_frames 0: found this frame (the loss count is reset below, in _motion_update)
+                self.state_features = self._evidence(img, loc, flag, refined, jump_px, predicted_box,
+                                                     self._output_box(), redetected=False, lost_frames=0)
+                if cfg.state_gates_learning and cfg.state_model == "calibrated":
+                    believed = state_probability(cfg.state_weights, self.state_features) >= cfg.state_lost_below
             with tm.stage("classifier"), torch.no_grad(), _torch_threads(cfg.small_op_threads):
-                hard = flag == "hard_negative"
+                hard = flag == "hard_negative" and believed
                 sample: Optional[Tensor] = None
                 d = (0.0, 0.0)
-                if flag in ("normal", "hard_negative"):
+                if flag in ("normal", "hard_negative") and believed:
                     dd = np.asarray(T.points_to_crop(learn_pos), dtype=np.float64) - self.crop_size / 2.0
                     sample, d = z.clone(), (float(dd[0]), float(dd[1]))
                 if hard:
@@ -823,18 +832,15 @@ class Tracker:
                 self._virtual_pos = None
                 box_out, state = self._output_box(), "uncertain"
                 redetected = True
-        elif (cfg.redetection and state == "tracked" and score >= cfg.redetect_min_score
+        elif (cfg.redetection and state == "tracked" and score >= cfg.redetect_min_score and believed
               and self.frame_num % _RECENT_TEMPLATE_EVERY == 0):
             self._recent_template = self._grey_patch(img, box_out)
         self.last_score = score
-        iou = predicted_iou(refined.score) if refined is not None and refined.box is not None else None
-        self.state_features = state_features(
-            self._state_evidence, score=score, second_score=float(loc.second_score), flag=flag, predicted_iou=iou,
-            lost_frames=self.lost_frames, jump_px=jump_px,
-            box=box_out, predicted_box=predicted_box,
-            image_wh=self.image_wh, redetected=redetected,
-            appearance=patch_correlation(self._grey_patch(img, box_out), self._state_evidence.first_patch),
-        )
+        if flag == "not_found":
+            # after the loss bookkeeping and any re-detection jump (the box and lost count are this frame's)
+            found_loc = Localization(flag, loc.displacement, score, loc.second_score) if redetected else loc
+            self.state_features = self._evidence(img, found_loc, flag, refined, jump_px, predicted_box, box_out,
+                                                 redetected, self.lost_frames)
         if cfg.state_model == "calibrated":
             score = state_probability(cfg.state_weights, self.state_features)
             state = state_of_probability(score, cfg.state_lost_below, cfg.state_tracked_above)
@@ -849,6 +855,18 @@ class Tracker:
         tm.total_cpu_seconds += cpu
         tm.cpu_seconds["other"] += max(0.0, cpu - (tm.staged_seconds(cpu=True) - staged_cpu_before))
         return out
+
+    def _evidence(self, img: np.ndarray, loc: Localization, flag: str, refined: Optional[RefineResult], jump_px: float,
+                  predicted_box: np.ndarray, box: np.ndarray, redetected: bool, lost_frames: int) -> np.ndarray:
+        """This frame's :data:`~comet_tracker.track.state_model.STATE_FEATURES` for the reported ``box``."""
+        s = float(loc.score) if math.isfinite(loc.score) else 0.0
+        iou = predicted_iou(refined.score) if refined is not None and refined.box is not None else None
+        return state_features(
+            self._state_evidence, score=s, second_score=float(loc.second_score), flag=flag, predicted_iou=iou,
+            lost_frames=lost_frames, jump_px=jump_px, box=box, predicted_box=predicted_box,
+            image_wh=self.image_wh, redetected=redetected,
+            appearance=patch_correlation(self._grey_patch(img, box), self._state_evidence.first_patch),
+        )
 
     @staticmethod
     def _grey_patch(img: np.ndarray, box: np.ndarray) -> Optional[np.ndarray]:
