@@ -133,7 +133,7 @@ ZOO: dict[str, ZooEntry] = {
             "comet-lite0-fast",
             "comet-lite0's head with a 128x128 search crop and one refinement step, for slower CPUs "
             "(card: weights/comet-lite0-fast.md)",
-            crop=128, refinement_steps=1,
+            crop=128, refinement_steps=1, state_file="comet-lite0-fast.state.json",
         ),
         ZooEntry(
             name="atom-lite0",
