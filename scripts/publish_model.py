@@ -5,7 +5,7 @@
 
 It re-saves the head into ``src/comet_tracker/weights/<name>.safetensors`` with a model card (training
 data, iterations, pairs, wall time, hardware, measured metrics), writes the human-readable card
-``<name>.md`` beside it, and records the file's sha256 in ``models/zoo.py`` so that ``load_tracker``
+``<name>.md`` beside it, and records the file's sha256 in ``weights/SHA256SUMS`` so that ``load_tracker``
 verifies it. The weights themselves are copied bit for bit (their digest is in the card).
 """
 from __future__ import annotations
@@ -15,19 +15,19 @@ import csv
 import datetime as dt
 import json
 import os
-import re
 from pathlib import Path
 
 import torch
 
 from comet_tracker.config import parse_overrides
+from comet_tracker.files import atomic_write_text
 from comet_tracker.models.checkpoint import load_head, save_head
+from comet_tracker.models.zoo import SHA256SUMS, read_sha256sums
 from comet_tracker.hardware import cpu_model
 from comet_tracker.track.config import tracker_config_from_dict
 
 REPO = Path(__file__).resolve().parents[1]
 WEIGHTS = REPO / "src" / "comet_tracker" / "weights"
-ZOO = REPO / "src" / "comet_tracker" / "models" / "zoo.py"
 
 
 def _wall_time_s(run: Path, created_utc: str) -> float | None:
@@ -127,13 +127,11 @@ def main() -> None:
         lines += ["", args.note]
     (WEIGHTS / f"{args.name}.md").write_text("\n".join(lines) + "\n")
 
-    text = ZOO.read_text()
-    pattern = re.compile(r'(head_file="' + re.escape(out.name) + r'",\s*\n(?:\s*#[^\n]*\n)*\s*head_sha256=)(None|"[0-9a-f]*")')
-    new, count = pattern.subn(lambda m: m.group(1) + f'"{sha}"', text)
-    if count != 1:
-        raise SystemExit(f"could not find the head_sha256 line of {out.name} in {ZOO}; set it to {sha} by hand")
-    ZOO.write_text(new)
-    print(f"published {out} sha256 {sha}")
+    sums_path = WEIGHTS / SHA256SUMS
+    sums = read_sha256sums(sums_path)
+    sums[out.name] = sha
+    atomic_write_text(sums_path, "".join(f"{d}  {n}\n" for n, d in sorted(sums.items())))
+    print(f"published {out} sha256 {sha} (recorded in {sums_path})")
 
 
 if __name__ == "__main__":

@@ -17,11 +17,11 @@ pytestmark = pytest.mark.skipif(not HEAD.is_file(), reason="comet-lite0 head not
 
 
 def test_bundled_head_matches_its_recorded_sha256():
-    entry = zoo.get_entry("comet-lite0")
-    assert entry.head_sha256 == hashlib.sha256(HEAD.read_bytes()).hexdigest()
+    digest = hashlib.sha256(HEAD.read_bytes()).hexdigest()
+    assert zoo.recorded_sha256("comet-lite0.safetensors") == digest  # weights/SHA256SUMS
     resolved = zoo.resolve("comet-lite0")
-    assert resolved.head_path == HEAD and resolved.head_sha256 == entry.head_sha256
-    net, card = load_head(HEAD, expected_sha256=entry.head_sha256)
+    assert resolved.head_path == HEAD and resolved.head_sha256 == digest
+    net, card = load_head(HEAD, expected_sha256=digest)
     assert card["variant"] == "comet" and card["backbone"] == "efficientnet_lite0"
     # the card states what the model card must: data, iterations, hardware
     for key in ("training", "data", "iterations", "hardware", "wall_time_s"):
@@ -35,7 +35,7 @@ def test_atom_baseline_is_bundled_and_verified():
     if not path.is_file():
         pytest.skip("atom-lite0 head not installed")
     entry = zoo.get_entry("atom")
-    assert entry.name == "atom-lite0" and entry.head_sha256 == hashlib.sha256(path.read_bytes()).hexdigest()
+    assert entry.name == "atom-lite0" and zoo.resolve("atom").head_sha256 == hashlib.sha256(path.read_bytes()).hexdigest()
     tracker = load_tracker("atom")
     assert tracker.head.is_atom and not tracker.head.config.has_cle_head
     frames, box = _small_target_clip()
@@ -48,7 +48,7 @@ def test_the_fast_preset_is_the_same_head_on_a_smaller_search_crop():
     """``comet-lite0-fast``: comet-lite0's verified head, a 128 px crop covering 128/288 of the paper's
     search area (the target keeps its trained pixel size), one Algorithm-2 step; overrides still win."""
     fast, base = zoo.get_entry("comet-lite0-fast"), zoo.get_entry("comet-lite0")
-    assert (fast.head_file, fast.head_sha256) == (base.head_file, base.head_sha256)
+    assert fast.head_file == base.head_file and zoo.resolve("comet-lite0-fast").head_sha256 == zoo.resolve("comet-lite0").head_sha256
     tracker = load_tracker("comet-lite0-fast")
     cfg = tracker.config
     assert cfg.box_refinement_iter == 1 and cfg.camera_motion_compensation and cfg.redetection

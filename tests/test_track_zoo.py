@@ -83,3 +83,13 @@ def test_bundled_head_sha256_is_verified(monkeypatch, tmp_path):
     monkeypatch.setitem(zoo.ZOO, wrong_variant.name, wrong_variant)
     with pytest.raises(ValueError, match="expects 'atom'"):
         load_tracker("atomish")
+
+
+def test_sha256sums_format_is_checked(tmp_path):
+    p = tmp_path / "SHA256SUMS"
+    assert zoo.read_sha256sums(p) == {}
+    p.write_text("a" * 64 + "  one.safetensors\n\n# comment\n" + "b" * 64 + " *two.bin\n")
+    assert zoo.read_sha256sums(p) == {"one.safetensors": "a" * 64, "two.bin": "b" * 64}
+    p.write_text("nothex  x.bin\n")
+    with pytest.raises(ValueError, match="SHA256SUMS:1"):
+        zoo.read_sha256sums(p)

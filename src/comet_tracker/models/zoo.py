@@ -40,7 +40,9 @@ class ZooEntry:
         backbone_env: environment variable naming the user's backbone state dict.
         backbone_hint: what that file is, for the error message.
         head_file: file name of a bundled head inside ``comet_tracker/weights``.
-        head_sha256: SHA-256 of the bundled head file (``None`` until the file is published).
+        head_sha256: SHA-256 the head file must have; ``None`` (the bundled models): the digest recorded
+            for ``head_file`` in ``comet_tracker/weights/SHA256SUMS`` (:func:`recorded_sha256`), which
+            ``scripts/publish_model.py`` writes when it publishes a head.
         head_env: environment variable naming a user-supplied head checkpoint.
         head_hint: what that file is, for the error message.
         licence: licence of the weights.
@@ -108,8 +110,6 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
         variant="comet",
         backbone="efficientnet_lite0",
         head_file="comet-lite0.safetensors",
-        # Recorded when the trained head is published into src/comet_tracker/weights/.
-        head_sha256="60232457eb1da81a0f9fbba1f016532252272e19ec37a928cf288ec0d598c2e1",
         licence=_LITE_LICENCE,
         training_data="see the model card (comet-lite0.json beside the weights)",
         tracker={
@@ -141,7 +141,6 @@ ZOO: dict[str, ZooEntry] = {
             variant="atom",
             backbone="efficientnet_lite0",
             head_file="atom-lite0.safetensors",
-            head_sha256="6226d91d2d4c3b52ab5d49e10725ab7345a54ee160eec2fc0bff58d331ea31f8",
             licence=_LITE_LICENCE,
             training_data="see the model card (atom-lite0.json beside the weights)",
         ),
@@ -203,6 +202,32 @@ def get_entry(name: str) -> ZooEntry:
     return ZOO[key]
 
 
+SHA256SUMS = "SHA256SUMS"  # ``sha256sum`` format: "<hex digest>  <file name>" per line
+
+
+def read_sha256sums(path: Path) -> dict[str, str]:
+    """``{file name: hex digest}`` of a ``sha256sum``-format file (``{}`` when it does not exist)."""
+    if not path.is_file():
+        return {}
+    out: dict[str, str] = {}
+    for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+        if not line.strip() or line.startswith("#"):
+            continue
+        digest, _, name = line.strip().partition(" ")
+        name = name.strip().lstrip("*")
+        if len(digest) != 64 or not name or any(c not in "0123456789abcdef" for c in digest):
+            raise ValueError(f"{path}:{n}: expected '<sha256 hex>  <file name>', got {line!r}")
+        out[name] = digest
+    return out
+
+
+def recorded_sha256(file_name: Optional[str]) -> Optional[str]:
+    """The digest ``comet_tracker/weights/SHA256SUMS`` records for bundled file ``file_name`` (or None)."""
+    if file_name is None:
+        return None
+    return read_sha256sums(bundled_weight_path(SHA256SUMS)).get(file_name)
+
+
 def bundled_weight_path(file_name: str) -> Path:
     """Path of a file shipped in ``comet_tracker/weights`` (it may not exist)."""
     ref = resources.files(_WEIGHTS_PACKAGE).joinpath(_WEIGHTS_DIR).joinpath(file_name)
@@ -240,12 +265,13 @@ def resolve(
                 f"{head_path}). This build of comet-tracker ships without them; train one with `comet-tracker train` "
                 f"and pass the checkpoint path instead (load_tracker(PATH) or --model PATH)"
             )
-        if entry.head_sha256 is None:
+        sha = entry.head_sha256 or recorded_sha256(entry.head_file)
+        if sha is None:
             raise RuntimeError(
-                f"model {entry.name!r}: {head_path} exists but the zoo records no sha256 for it; "
-                f"record it in comet_tracker/models/zoo.py or pass the file as a checkpoint path"
+                f"model {entry.name!r}: {head_path} exists but no sha256 is recorded for it in "
+                f"{bundled_weight_path(SHA256SUMS)}; publish it with scripts/publish_model.py or pass the "
+                f"file as a checkpoint path"
             )
-        sha = entry.head_sha256
     else:
         env = os.environ.get(entry.head_env or "", "")
         if not env:
