@@ -89,11 +89,11 @@ VARIANTS: dict[str, VariantSpec] = {
 
 # Channel widths the paper leaves open (Q2). ResNet-50: spec 6.2 exactly. EfficientNet-Lite: the
 # backbone gives only 40 / 112 channels, so the spec's 512-wide MSAF would be 4-13x wider than its
-# input and cost ~1.1 GMAC per frame in the test stream alone (~47 ms on one CPU core). 128 channels
-# keep every MSAF layer at least as wide as the spatial input and about as wide as the semantic one;
-# measured on one core of a shared Xeon: test_features ~6 ms and one refinement step (forward + IoU
-# and CLE box gradients, 10 boxes) ~4 ms, so ~25 ms of head per frame, versus ~43 ms at 192 channels.
-# Narrower (96) saves little because at this size the head is bound by per-op overhead, not FLOPs.
+# input and cost ~1.1 GMAC per frame in the test stream alone. 128 channels keep every MSAF layer at
+# least as wide as the spatial input and about as wide as the semantic one, at a fraction of that
+# cost; narrower (96) saves little because at this size the head is bound by per-op overhead, not
+# FLOPs. ``python benchmarks/head_cost.py`` prints the test stream's and one refinement step's cost
+# per width on your machine.
 WIDTH_DEFAULTS: dict[str, dict[str, int]] = {
     "resnet50": dict(
         spatial_channels=512, inception_reduce_channels=96, semantic_channels=512, fused_channels=256, fc_channels=256

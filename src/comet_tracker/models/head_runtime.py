@@ -1,9 +1,10 @@
 """The head's per-frame test stream (``CometNet.test_features``) run by ONNX Runtime.
 
 Tracking runs the test stream -- MSAF and BAM for COMET, four conv blocks for ATOM -- once per frame
-on the search crop's ``block3`` / ``block4`` maps. In eager PyTorch on one CPU core that is ~9 ms of
-about forty small convolutions, BatchNorms and activations; ONNX Runtime fuses each conv with its
-BatchNorm and activation and runs the same stream in about half the time, with outputs equal to
+on the search crop's ``block3`` / ``block4`` maps: about forty small convolutions, BatchNorms and
+activations, bound by per-op overhead in eager PyTorch. ONNX Runtime fuses each conv with its
+BatchNorm and activation and runs the same stream faster (``comet-tracker bench --set
+head_backend=torch`` against the default shows by how much on your machine), with outputs equal to
 eager torch to ~1e-6 relative. :class:`TestFeatureRunner` does this behind the method's own call:
 
 * ``runner(test_feats)`` takes the same ``{"block3", "block4"}`` dict and returns what

@@ -179,7 +179,8 @@ class TrackerConfig:
     Asynchronous filter update (beyond the paper and ATOM; ``0`` is their behaviour)
         filter_update_delay: frames by which a filter CG result is applied late. ATOM (``0``) scores
             frame ``t+1`` with the filter trained at the end of frame ``t``, so frame ``t+1`` waits for
-            that CG (46-75 ms on 2 CPU cores every ``train_skipping`` frames, more on hard negatives).
+            that CG (every ``train_skipping`` frames, and on hard negatives; ``comet-tracker bench``
+            shows its share in the classifier stage).
             With ``d > 0`` the sample-memory updates and CG runs still happen in ATOM's order, on a
             training thread of their own, but the filter from the end of frame ``t`` is first used
             to score frame ``t+1+d``; until then frames are scored with the previous filter. Results

@@ -257,10 +257,9 @@ def default_backbone_threads() -> int:
 
     The usable cores, at most 4 (a single 288 x 288 crop gives each extra thread less work to
     split) and no more than torch's thread count (so a caller that limits torch -- ``eval
-    --threads``, parallel workers -- limits the backbone too). On the project's shared 2-core
-    machine 2 threads cut the calling thread's CPU per frame by ~7 ms (the backbone is the longest
-    stage of the critical path) at no extra total CPU, and tied with 1 thread in wall time while
-    other jobs kept both cores busy; on an idle machine the shorter critical path is the frame time.
+    --threads``, parallel workers -- limits the backbone too). On a 2-core machine 2 threads
+    shorten the calling thread's critical path (the backbone is its longest stage) at no extra
+    total CPU, which is the frame time on an idle machine (``comet-tracker bench --threads`` compares).
     """
     try:
         cores = len(os.sched_getaffinity(0))
@@ -572,8 +571,8 @@ class Tracker:
         With the backbone in ONNX Runtime every torch op of a frame is a small one, run with
         ``small_op_threads``; holding that setting for the whole call instead of switching it
         around each stage matters: after torch's thread count went back up between stages, its
-        idle OpenMP workers were measured to burn ~8 ms of CPU per frame spinning through the
-        backbone pass, on the very cores ONNX Runtime was using. A torch backbone keeps torch's
+        idle OpenMP workers were measured spinning through the backbone pass, on the very cores
+        ONNX Runtime was using (several ms of CPU per frame). A torch backbone keeps torch's
         thread count for its own stage.
         """
         return self.config.small_op_threads if getattr(self.backbone, "backend", "torch") == "onnx" else None
