@@ -1159,7 +1159,7 @@ def load_tracker(
             head_path, sha, bw = resolved.head_path, resolved.head_sha256, resolved.backbone_weights
         else:
             # classifier-only: the head file is not needed, the backbone still is
-            bw = _backbone_weights_for(entry.backbone, backbone_weights, entry)
+            bw = zoo.find_backbone_weights(entry.backbone, backbone_weights, entry)
 
     net, card = None, {}
     if head_path is not None:
@@ -1175,7 +1175,7 @@ def load_tracker(
                 )
         else:
             backbone_name = card_backbone
-            bw = _backbone_weights_for(str(card_backbone), backbone_weights, None)
+            bw = zoo.find_backbone_weights(str(card_backbone), backbone_weights)
     layers: list[tuple[str, Mapping[str, Any]]] = []
     if entry is not None:
         layers.append((f"zoo entry {entry.name!r}", entry.tracker))
@@ -1198,25 +1198,3 @@ def load_tracker(
     backbone = shared_backbone_runner(str(backbone_name), bw, cfg, device)
     label = entry.name if entry is not None else Path(name).stem
     return Tracker(backbone, net if cfg.use_iou_net else None, cfg, device=device, name=label, card=card)
-
-
-def _backbone_weights_for(backbone: str, given: PathLike | None, entry: Any) -> Any:
-    """Backbone weights: the argument, ``"bundled"`` for EfficientNet-Lite, else ``$COMET_R50_BACKBONE``."""
-    if given is not None:
-        p = Path(given).expanduser()
-        if not p.is_file():
-            raise FileNotFoundError(f"backbone_weights: file not found: {p}")
-        return p
-    if backbone.startswith("efficientnet_lite"):
-        return "bundled"
-    env = "COMET_R50_BACKBONE" if entry is None or not getattr(entry, "backbone_env", None) else entry.backbone_env
-    value = os.environ.get(env, "")
-    if not value:
-        raise FileNotFoundError(
-            f"backbone {backbone!r} has no bundled weights: set {env}=/path/to/resnet50.pth (an ImageNet ResNet-50 "
-            f"state dict in torchvision's layout, e.g. resnet50-0676ba61.pth) or pass backbone_weights=..."
-        )
-    p = Path(value).expanduser()
-    if not p.is_file():
-        raise FileNotFoundError(f"{env}: backbone weights not found: {p}")
-    return p
