@@ -32,6 +32,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--results", type=Path, required=True)
     ap.add_argument("--root", type=Path, required=True)
     ap.add_argument("--dataset", default="folder")
+    ap.add_argument("--dataset-option", action="append", default=[], metavar="KEY=VALUE",
+                    help="a reader option, as given to eval (e.g. canvas=true)")
     ap.add_argument("--within", type=int, default=30)
     ap.add_argument("--iou", type=float, default=0.3)
     ap.add_argument("--plot", type=Path, default=None,
@@ -46,7 +48,9 @@ def main(argv: list[str] | None = None) -> int:
     from comet_tracker.eval.results import find_results, read_boxes, read_states, state_path
     from comet_tracker.geometry import box_iou
 
-    clean = load_dataset(args.dataset, args.root)
+    from comet_tracker.config import parse_overrides
+
+    clean = load_dataset(args.dataset, args.root, **dict(parse_overrides(args.dataset_option)))
     rows = []
     for folder in sorted(p for p in args.results.iterdir() if p.is_dir() and "@" in p.name):
         label = (read_settings(folder) or {}).get("perturbations") or ""
