@@ -173,7 +173,10 @@ def test_redetection_reacquires_a_target_that_reappears_far_away():
     found = [i + 1 for i, o in enumerate(outs[True]) if where[i + 1] is not None and i + 1 >= 30
              and np.hypot(*(o.box[:2] - where[i + 1])) < 5]
     assert found and found[0] <= 32  # re-acquired within two frames of its return
-    assert outs[True][found[0] - 1].state == "uncertain"  # the jump itself is reported as uncertain
+    # the shipped calibrated state: unsure on the jump itself, sure again once the target is followed
+    jump = outs[True][found[0] - 1]
+    assert jump.state != "tracked" and jump.score > max(o.score for o in outs[True][14:28])
+    assert all(o.state == "tracked" for o in outs[True][found[0]:])
     assert all(np.hypot(*(o.box[:2] - where[i + 31])) < 5 for i, o in enumerate(outs[True][30:]))
     # the paper's local search never finds it again
     assert all(np.hypot(*(o.box[:2] - where[i + 31])) > 100 for i, o in enumerate(outs[False][30:]))

@@ -1,7 +1,7 @@
 """Thin argparse front-end of the ``comet-tracker`` command.
 
 Each subcommand has one ``add_*`` function that declares its flags (the public contract in
-architecture.md) and dispatches to a ``cli_main(args)`` function in the module that implements it.
+docs/design.md §6.3) and dispatches to a ``cli_main(args)`` function in the module that implements it.
 Implementation modules are imported only when their subcommand runs, so ``--help`` is instant.
 """
 from __future__ import annotations

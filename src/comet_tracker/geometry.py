@@ -1,9 +1,9 @@
 """Box geometry: the project's single box convention, IoU, centre errors, crops, and Algorithm 1.
 
-Convention (architecture.md): a box is float ``xywh`` = (top-left x, top-left y, width, height) in
+Convention (docs/design.md §6.1): a box is float ``xywh`` = (top-left x, top-left y, width, height) in
 continuous pixel coordinates. It covers ``[x, x+w) x [y, y+h)`` and its centre is ``(x + w/2, y + h/2)``.
 Pixel ``i`` of an image covers ``[i, i+1)``, so its centre sits at ``i + 0.5``. There is no ``(w-1)/2``
-anywhere; pytracking's mixed conventions (spec 4.10 quirks) are deliberately not reproduced.
+anywhere; pytracking's mixed conventions (docs/design.md §5.7) are deliberately not reproduced.
 
 Every function here accepts NumPy arrays and (where it makes sense) torch tensors with a trailing
 dimension of 4, and broadcasts over leading dimensions. Torch code paths are differentiable.
@@ -210,8 +210,8 @@ def normalized_center_error(pred: ArrayLike, gt: ArrayLike) -> Array:
 def center_location_error(gt: ArrayLike, pred: ArrayLike, clamp: float | None = None) -> Array:
     """The paper's normalised centre location error ``CLE = ((cx_G - cx_P)/w_G, (cy_G - cy_P)/h_G)``.
 
-    Sign is GT minus prediction and normalisation is by the GT size (paper Sec. 3.2, spec 6.3).
-    With ``clamp``, values are clipped to ``[-clamp, clamp]`` (the training target, spec Q7).
+    Sign is GT minus prediction and normalisation is by the GT size (paper Sec. 3.2; docs/decisions.md D21).
+    With ``clamp``, values are clipped to ``[-clamp, clamp]`` (the training target, docs/decisions.md D7).
     Returns ``(..., 2)``. ``gt`` must be finite with positive size and ``pred`` finite: a zero GT size
     would otherwise turn into an inf/NaN training target without a word.
     """
@@ -396,7 +396,7 @@ def generate_proposals(
     w and h (additive). Draws repeat until IoU >= ``min_iou`` or ``max_iter`` draws were made (the
     do-while of Algorithm 1; no sigma decay). As in ATOM's ``perturb_box``, a width or height <= 1 is
     replaced by ``size * U(0.15, 0.5)`` and, with ``integer_rounding``, boxes are rounded to whole pixels.
-    When no draw passes, ``on_exhaust="best"`` keeps the highest-IoU draw (spec 6.3) and ``"last"``
+    When no draw passes, ``on_exhaust="best"`` keeps the highest-IoU draw (docs/decisions.md D4) and ``"last"``
     keeps the last one (ATOM's behaviour).
 
     Returns ``(proposals (num, 4) xywh float64, ious (num,))``. Seeded by ``rng`` (a Generator or int).

@@ -1,6 +1,6 @@
 """The project's own ``folder`` dataset layout, also the building block of the OTB-style readers.
 
-Layout (architecture.md, "The folder dataset")::
+Layout (docs/design.md §6.5)::
 
     ROOT/<seq>/img/000001.jpg ...        frames, sorted by name (numbers numerically), jpg or png
     ROOT/<seq>/groundtruth.txt           or groundtruth_rect.txt: one x,y,w,h row per frame,

@@ -17,7 +17,7 @@ Two layouts are read, chosen by what is on disk:
    frame); as in the got10k toolkit they are thinned to every 8th row, and a remaining difference of
    one row is trimmed; larger mismatches are truncated with a ``DatasetWarning``.
 
-2. pytracking's pre-converted layout (spec 5.2)::
+2. pytracking's pre-converted layout (docs/design.md §6.5)::
 
        ROOT/sequences/<name>/00001.jpg ...
        ROOT/anno/nfs_<name>.txt                x,y,w,h per frame, tab separated

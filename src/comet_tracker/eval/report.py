@@ -4,7 +4,7 @@ Input: ``RESULTS/<tracker>/`` folders holding one result per sequence in any lay
 ``results.find_results`` reads (ours, pytracking's, got10k's, OTB-era text files), for any tracker:
 ours or raw results published with other papers. Output (``--output``, default ``RESULTS``):
 
-* ``<output>/<tracker>/metrics.json``: the contract schema of architecture.md (rates in [0, 1], OTB
+* ``<output>/<tracker>/metrics.json``: the contract schema of docs/design.md §6.4 (rates in [0, 1], OTB
   averages of per-sequence curves, ``fps`` null when a tracker has no time files) plus the overall
   curves and the conventions used, and the box-size errors of every block (below);
 * ``<output>/report.md``: the overall table, the overall box-size table, the attribute tables in the
@@ -320,7 +320,7 @@ def _summary(
 
 
 def metrics_dict(score: TrackerScore) -> dict[str, Any]:
-    """The ``metrics.json`` document (architecture.md schema, plus curves and conventions)."""
+    """The ``metrics.json`` document (docs/design.md §6.4 schema, plus curves and conventions)."""
     runs = sorted({s.runs for s in score.sequences.values()})
     return {
         "tracker": score.tracker,

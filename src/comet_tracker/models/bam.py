@@ -1,4 +1,4 @@
-"""Bottleneck attention module (BAM, Park et al. 2018) as COMET uses it (paper Sec. 3.2; spec 6.2 item 4).
+"""Bottleneck attention module (BAM, Park et al. 2018) as COMET uses it (paper Sec. 3.2; docs/design.md §4.4).
 
 BAM refines a feature map ``F`` with three branches:
 

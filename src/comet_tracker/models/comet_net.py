@@ -1,11 +1,11 @@
 """COMET's multitask two-stream network, its ablation variants, and the ATOM IoU-Net baseline.
 
-Paper Sec. 3.2 / Fig. 3; spec sections 1.3 (ATOM), 6.1, 6.2 (the concrete COMET design) and 6.7
-(Q2, Q3, Q7, Q8). The network is the *head* only: it consumes backbone features
+Paper Sec. 3.2 / Fig. 3; docs/design.md §3.3 and §4.4 (the concrete COMET design), §5.5 (ATOM) and
+docs/decisions.md D2, D3, D7, D8. The network is the *head* only: it consumes backbone features
 ``{"block3": stride-8 map, "block4": stride-16 map}`` of a reference crop and a test crop (the
 frozen backbone is built separately, see :mod:`comet_tracker.models.backbones`, and shared with the
 online classifier), and predicts, for every test proposal, its IoU with the target and its normalised
-centre location error (CLE) -- once per reference box ("extended modulation vector", Q8).
+centre location error (CLE) -- once per reference box ("extended modulation vector", docs/decisions.md D8).
 
 Data flow of the ``comet`` variant (both streams have the same structure and unshared weights)::
 
@@ -15,11 +15,11 @@ Data flow of the ``comet`` variant (both streams have the same structure and uns
     predict:    p * m (every group r at once) -> FC block -> IoU head (1), CLE head (2)
 
 Modulating a map by a spatially constant vector commutes with PrRoIPool (linear per channel), so
-``predict`` pools the test map once per proposal and multiplies afterwards (spec 6.2 step 6); the
+``predict`` pools the test map once per proposal and multiplies afterwards (docs/design.md §3.3); the
 result equals pooling each modulated map, and costs R times less.
 
 Outputs live in the *target* space: IoU predictions estimate ``2*IoU - 1`` and CLE predictions the
-clamped ``((cx_G - cx_P)/w_G, (cy_G - cy_P)/h_G)``; neither head squashes its output (Q7).
+clamped ``((cx_G - cx_P)/w_G, (cy_G - cy_P)/h_G)``; neither head squashes its output (docs/decisions.md D7).
 
 The public methods are pure functions of tensors (no hidden state), so ``torch.jit.trace`` and
 ``torch.export`` work on them; :class:`PredictModule` is the ready-made export wrapper of ``predict``.
@@ -63,7 +63,7 @@ VariantName = Literal["comet", "A1", "A2", "A3", "A4", "A5", "atom"]
 
 @dataclass(frozen=True)
 class VariantSpec:
-    """What a named variant is (paper Sec. 4.2 ablations; spec 1.3 for ATOM)."""
+    """What a named variant is (paper Sec. 4.2 ablations; docs/design.md §5.5 for ATOM)."""
 
     name: str
     description: str
@@ -87,8 +87,8 @@ VARIANTS: dict[str, VariantSpec] = {
     )
 }
 
-# Channel widths the paper leaves open (Q2). ResNet-50: spec 6.2 exactly. EfficientNet-Lite: the
-# backbone gives only 40 / 112 channels, so the spec's 512-wide MSAF would be 4-13x wider than its
+# Channel widths the paper leaves open (docs/decisions.md D2). ResNet-50: the widths of D2. EfficientNet-Lite:
+# the backbone gives only 40 / 112 channels, so the ResNet-50 widths' 512-wide MSAF would be 4-13x wider than its
 # input and cost ~1.1 GMAC per frame in the test stream alone. 128 channels keep every MSAF layer at
 # least as wide as the spatial input and about as wide as the semantic one, at a fraction of that
 # cost; narrower (96) saves little because at this size the head is bound by per-op overhead, not
@@ -103,7 +103,7 @@ WIDTH_DEFAULTS: dict[str, dict[str, int]] = {
     ),
 }
 
-# ATOM's IoU-Net widths (spec 1.3): conv3_1r = 128; pred_input_dim = 256 (fused_channels) and
+# ATOM's IoU-Net widths (docs/design.md §5.5): conv3_1r = 128; pred_input_dim = 256 (fused_channels) and
 # pred_inter_dim = 256 (fc_channels). Kept exactly for every backbone: it is the baseline.
 ATOM_WIDTHS: dict[str, int] = dict(atom_reference_channels=128, fused_channels=256, fc_channels=256)
 
@@ -124,7 +124,7 @@ def _width_defaults(variant: str, backbone: str) -> dict[str, int]:
 
 @dataclass(frozen=True)
 class NetworkConfig:
-    """Architecture of the COMET head (and its variants). Widths the paper leaves open are fields (Q2).
+    """Architecture of the COMET head (and its variants). Widths the paper leaves open are fields (docs/decisions.md D2).
 
     ``None`` means "the default for this variant / backbone"; :meth:`resolved` fills every ``None``
     and :class:`CometNet` stores the resolved config, so a checkpoint card always holds concrete
@@ -340,7 +340,7 @@ class CometNet(nn.Module):
         if self.is_atom:
             r3 = cfg.atom_reference_channels
             assert r3 is not None
-            # Names follow ATOM's bb_regressor so its layout stays recognisable (spec 1.3).
+            # Names follow ATOM's bb_regressor so its layout stays recognisable (docs/design.md §5.5).
             self.conv3_1r = ConvBNAct(c3, r3, 3, slope=0.0)
             self.fc3_1r = ConvBNAct(r3, C, P, padding=0, slope=0.0)
             self.conv4_1r = ConvBNAct(c4, C, 3, slope=0.0)
@@ -380,7 +380,7 @@ class CometNet(nn.Module):
 
     # Eval-mode speed-up of predict (see _pool); results are identical either way.
     crop_pooling: bool = True
-    # ATOM's fixed second pooling level (spec 1.3): reference 1x1 and test 3x3 at stride 16.
+    # ATOM's fixed second pooling level (docs/design.md §5.5): reference 1x1 and test 3x3 at stride 16.
     ATOM_REF_POOL4 = 1
     ATOM_TEST_POOL4 = 3
 

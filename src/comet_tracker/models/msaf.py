@@ -1,4 +1,4 @@
-"""Multi-scale aggregation and fusion (MSAF), paper Sec. 3.2 and Fig. 3; spec 6.2 items 1-3.
+"""Multi-scale aggregation and fusion (MSAF), paper Sec. 3.2 and Fig. 3; docs/design.md §4.4.
 
 One MSAF module per stream (reference and test, unshared weights) turns the backbone's stride-8
 ``block3`` and stride-16 ``block4`` maps into one fused stride-8 map:

@@ -1,6 +1,6 @@
 """Precise RoI Pooling (Jiang et al., IoU-Net) in plain PyTorch.
 
-Semantics (spec section 2, architecture.md contract): feature sample ``(i, j)`` sits at the continuous
+Semantics (docs/design.md §5.6; the contract of §6.2): feature sample ``(i, j)`` sits at the continuous
 point ``(x=j, y=i)``; between samples the map is bilinearly interpolated and it is zero beyond one
 cell outside the grid. Each output bin is the *mean of that continuous surface over the bin*:
 ``out[c,i,j] = (1/(bw*bh)) * integral over the bin of f_c(x, y) dx dy``, and 0 for zero-area bins.
@@ -10,7 +10,7 @@ antiderivative ``K`` of the hat function: ``Ax[j, w] = K(xe_j - w) - K(xs_j - w)
 likewise), and ``out = Ay @ F @ Ax^T / area``. ``K`` is C^1, so autograd through it gives the exact
 gradient w.r.t. the features *and* the four roi coordinates (what IoU-guided box refinement needs).
 
-The contraction is batched per image, never a per-roi copy of the map (spec 2.2 step 3): rois are
+The contraction is batched per image, never a per-roi copy of the map (docs/design.md §5.6): rois are
 arranged as ``(B, n)`` (the network's grouped call does so already; the ``(K, 5)`` contract call
 pads each image's rois to the largest count with empty boxes), then two batched matrix products run
 on the map's own memory layout: ``F (B, C*H, W)`` against ``Ax`` over ``w`` gives

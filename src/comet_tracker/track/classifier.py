@@ -1,4 +1,4 @@
-"""ATOM's online target classifier (spec 4.3-4.9), complete.
+"""ATOM's online target classifier (docs/design.md §5.1-5.4), complete.
 
 The classifier scores every position of the stride-16 feature map of the search crop with a
 *factorised convolution*: a 1x1 projection ``P`` to ``compressed_dim`` (64) channels, then one
@@ -290,7 +290,7 @@ def update_sample_weights(
     learning_rate: float,
     init_samples_minimum_weight: float,
 ) -> int:
-    """ATOM's ``update_sample_weights`` (spec 4.8), in place; returns the slot to overwrite.
+    """ATOM's ``update_sample_weights`` (docs/design.md §5.3), in place; returns the slot to overwrite.
 
     The replaced slot is the lowest-weight one after the first-frame samples (the first empty slot
     until the memory is full, then the oldest). The new sample gets weight ``lr`` (first update:
@@ -321,7 +321,7 @@ def update_sample_weights(
 
 
 # --------------------------------------------------------------------------------------------------
-# first-frame augmentation (spec 4.5)
+# first-frame augmentation (docs/design.md §5.1)
 # --------------------------------------------------------------------------------------------------
 def _cut_window(img: np.ndarray, x0: int, y0: int, size: int) -> np.ndarray:
     """``size x size`` window with top-left ``(x0, y0)``; outside pixels replicate the border."""
@@ -573,7 +573,7 @@ class OnlineClassifier:
     def joint_residual_fn(
         self, x: Tensor, y: Tensor, w: Tensor, spectral: Optional[bool] = None
     ) -> Callable[[Vars], Tensor]:
-        """Frame 1's residual vector as a function of ``(filter, projection)`` (spec 4.7).
+        """Frame 1's residual vector as a function of ``(filter, projection)`` (docs/design.md §5.2).
 
         ``sqrt(w_j) (act(f * P^T x_j) - y_j)``, then ``sqrt(filter_reg) f`` and ``sqrt(projection_reg) P``.
         With ``spectral`` (default when the projection has no activation) the projection is folded
@@ -605,7 +605,7 @@ class OnlineClassifier:
         return residuals
 
     def _joint_fit(self, x: Tensor, y: Tensor, w: Tensor, f: Tensor, P: Tensor) -> tuple[Tensor, Tensor]:
-        """Frame 1's Gauss-Newton over the filter and the projection (spec 4.7)."""
+        """Frame 1's Gauss-Newton over the filter and the projection (docs/design.md §5.2)."""
         cfg = self.cfg
 
         def precondition(v: Vars) -> Vars:
@@ -658,7 +658,7 @@ class OnlineClassifier:
         return up, self.H * self.stride / Ho
 
     def localize(self, scores: Tensor, target_size_crop: tuple[float, float], crop_size: int) -> Localization:
-        """ATOM's ``localize_advanced`` (spec 4.9) on the upsampled map; ``target_size_crop = (w, h)`` crop px."""
+        """ATOM's ``localize_advanced`` (docs/design.md §5.4) on the upsampled map; ``target_size_crop = (w, h)`` crop px."""
         cfg = self.cfg
         up, px = self.upsample(scores, crop_size)
         Ho, Wo = up.shape
@@ -757,7 +757,7 @@ class OnlineClassifier:
         return b, normal
 
     def train(self, num_iter: int) -> None:
-        """Filter-only CG on the sample memory (``ConvProblem``, spec 4.7), ``num_iter`` iterations."""
+        """Filter-only CG on the sample memory (``ConvProblem``, docs/design.md §5.2), ``num_iter`` iterations."""
         if num_iter <= 0 or self.filter is None or self.num_stored == 0:
             return
         b, normal = self.memory_normal_equations()

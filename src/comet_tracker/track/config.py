@@ -1,9 +1,9 @@
 """``TrackerConfig``: every online-tracking parameter of ATOM and COMET as one frozen dataclass.
 
-The fields are ATOM's ``parameter/atom/default.py`` (spec 4.1) under their exact, correctly spelled
+The fields are ATOM's ``parameter/atom/default.py`` (docs/design.md §5.8) under their exact, correctly spelled
 names (``displacement_scale``, not pytracking's ``dispalcement_scale``), the defaults the ATOM code
-reads without setting them, and COMET's additions for Algorithm 2 (spec 6.6, 6.7 Q5, Q6, Q9, Q10,
-Q12, Q13). ``ATOM_PARAMETER_NAMES`` maps every pytracking parameter name to the field (or argument)
+reads without setting them, and COMET's additions for Algorithm 2 (docs/design.md §4.3; docs/decisions.md
+D5, D6, D9, D10, D12, D13). ``ATOM_PARAMETER_NAMES`` maps every pytracking parameter name to the field (or argument)
 that carries it here, so nothing of ATOM is silently missing.
 
 Configs load from TOML with :func:`load_tracker_config` (unknown keys and wrong types are errors that
@@ -31,7 +31,7 @@ __all__ = [
 
 @dataclass(frozen=True)
 class AugmentationConfig:
-    """First-frame data augmentation of the online classifier (spec 4.5; pytracking's ``augmentation`` dict).
+    """First-frame data augmentation of the online classifier (docs/design.md §5.1; pytracking's ``augmentation`` dict).
 
     Attributes:
         shift: absolute shifts ``(dx, dy)`` in crop pixels (pytracking ``shift``; none in ATOM).
@@ -89,7 +89,7 @@ def _count(name: str, v: int, minimum: int = 0) -> None:
 
 @dataclass(frozen=True)
 class TrackerConfig:
-    """ATOM's online tracker (spec 4.1-4.11) with COMET's refinement (paper Algorithm 2, spec 6.6).
+    """ATOM's online tracker (docs/design.md §2, §5) with COMET's refinement (paper Algorithm 2, §4.3).
 
     Search region and crop
         max_image_sample_size, min_image_sample_size: bounds on the crop area in crop pixels^2
@@ -99,9 +99,9 @@ class TrackerConfig:
         search_area_shape: only ``"square"`` (ATOM's default; the other pytracking shapes are unused).
         scale_factors: scales searched by the classifier (ATOM: ``(1.0,)``; scale comes from the IoU head).
 
-    Online classifier (spec 4.3-4.9)
+    Online classifier (docs/design.md §5.1-5.4)
         classifier_feature: backbone map the classifier uses; ``"block4"`` (stride 16) of the same
-            backbone forward pass as the head (spec Q12).
+            backbone forward pass as the head (docs/decisions.md D12).
         normalize_power: feature normalisation power (``normalize_power=2`` of ATOM's feature: unit RMS).
         kernel_size, compressed_dim: factorised convolution: 1x1 projection to ``compressed_dim``
             channels, then a ``kernel_size`` filter ("same", even kernels drop the last row/column).
@@ -129,17 +129,17 @@ class TrackerConfig:
         sample_memory_size: training-sample memory slots.
         output_sigma_factor: Gaussian label sigma relative to the target size.
         use_augmentation, augmentation, augmentation_expansion_factor, random_shift_factor:
-            first-frame augmentation (spec 4.5).
+            first-frame augmentation (docs/design.md §5.1).
         feature_window, window_output: cosine window on features / on scores (ATOM: neither).
         score_upsample_factor: score map size relative to the crop (1: a 288 x 288 map).
         score_interpolation: ``"fourier"`` (trigonometric, ATOM) or ``"bicubic"`` upsampling.
-        advanced_localization: distractor / not-found logic (spec 4.9). Its thresholds:
+        advanced_localization: distractor / not-found logic (docs/design.md §5.4). Its thresholds:
             target_not_found_threshold, distractor_threshold, hard_negative_threshold,
             target_neighborhood_scale, displacement_scale.
         use_classifier: localise with the classifier (False: only the IoU head moves the box).
         use_iounet_pos_for_learning: centre new memory labels at the refined position.
 
-    Box refinement (ATOM spec 4.10 + COMET Algorithm 2 / spec 6.6)
+    Box refinement (ATOM, docs/design.md §5.5 + COMET Algorithm 2, docs/design.md §4.3)
         use_iou_net: refine with the head (False: classifier position, constant size).
         update_scale_when_uncertain: the head also updates the size on 'uncertain' frames.
         iounet_augmentation: average the modulation over the identity, shifted and flipped crops.
@@ -148,14 +148,14 @@ class TrackerConfig:
         box_refinement_iter: Algorithm 2's ``n`` (5).
         box_refinement_step_length: Algorithm 2's ``beta`` of the IoU ascent (1).
         box_refinement_step_decay: multiplies both steps after every iteration (1: none).
-        cle_step: step of the CLE descent (spec Q5; default 1 = beta; 0 disables it).
+        cle_step: step of the CLE descent (docs/decisions.md D5; default 1 = beta; 0 disables it).
         cle_objective: scalar objective of the CLE descent: ``"half_squared_norm"`` (sum 1/2|CLE|^2,
-            spec Q5), ``"l1"`` (sum |CLE|) or ``"sum"`` (back-propagating ones, the rejected literal
+            docs/decisions.md D5), ``"l1"`` (sum |CLE|) or ``"sum"`` (back-propagating ones, the rejected literal
             reading, kept for ablations).
         iounet_k: average the top K boxes (3).
-        topk_weighting: ``"mean"`` (plain mean, spec Q9) or ``"iou"`` (weights = predicted IoU).
+        topk_weighting: ``"mean"`` (plain mean, docs/decisions.md D9) or ``"iou"`` (weights = predicted IoU).
         rescore_after_last_step: rank the final boxes by a fresh forward pass instead of the last
-            in-loop scores (spec Q10; False = Algorithm 2 / ATOM).
+            in-loop scores (docs/decisions.md D10; False = Algorithm 2 / ATOM).
         maximal_aspect_ratio: refined boxes with ``w/h`` outside ``(1/r, r)`` are dropped.
 
     Scale-drift safeguards (beyond the paper and ATOM; the defaults are their behaviour: the refined
@@ -226,6 +226,11 @@ class TrackerConfig:
             below ``state_lost_below``, ``"tracked"`` from ``state_tracked_above``, else
             ``"uncertain"``. Only what is reported changes: the boxes are the same either way,
             unless ``state_gates_learning``.
+        redetect_on_state: with ``redetection`` and the calibrated state, re-detection also runs
+            when the classifier keeps finding something that the state model has called lost for
+            ``redetect_after`` frames running (the tracker has slid onto a look-alike or an
+            occluder): the whole frame is searched away from the current position and the tracker
+            jumps to a confirmed candidate, as after a loss.
         state_gates_learning: with the calibrated state, a frame whose probability is below
             ``state_lost_below`` is not learnt from (no classifier memory sample, no hard-negative
             update, no re-detection template), whatever the classifier's flag: a patch over the
@@ -364,6 +369,7 @@ class TrackerConfig:
     state_lost_below: float = 0.5
     state_tracked_above: float = 0.8
     state_gates_learning: bool = False
+    redetect_on_state: bool = False
     # -- runtime
     backbone_backend: Literal["auto", "onnx", "torch"] = "auto"
     backbone_threads: Optional[int] = None
@@ -514,7 +520,7 @@ def round_crop_size(size: float, stride: int, odd: bool = False) -> int:
     return max(sz, 2 * stride)
 
 
-# pytracking ATOM parameter (parameter/atom/default.py, spec 4.1, plus the defaults the code reads)
+# pytracking ATOM parameter (parameter/atom/default.py, docs/design.md §5.8, plus the defaults the code reads)
 # -> where it lives here. Kept as data so a test can check that nothing of ATOM is missing.
 ATOM_PARAMETER_NAMES: dict[str, str] = {
     "debug": "debug",
@@ -572,7 +578,7 @@ ATOM_PARAMETER_NAMES: dict[str, str] = {
     "box_refinement_iter": "box_refinement_iter",
     "box_refinement_step_length": "box_refinement_step_length",
     "box_refinement_step_decay": "box_refinement_step_decay",
-    "features": "classifier_feature, normalize_power (block4 of the shared backbone, spec Q12)",
+    "features": "classifier_feature, normalize_power (block4 of the shared backbone, docs/decisions.md D12)",
     # defaults read by the code but not set by default.py
     "search_area_shape": "search_area_shape",
     "use_classifier": "use_classifier",

@@ -1,4 +1,4 @@
-"""Gauss-Newton and conjugate-gradient solvers of ATOM's online classifier (spec 4.7).
+"""Gauss-Newton and conjugate-gradient solvers of ATOM's online classifier (docs/design.md §5.2).
 
 ATOM fits its classifier by non-linear least squares: minimise ``||r(x)||^2`` for a residual vector
 ``r``. Each Gauss-Newton step linearises ``r`` at the current ``x`` and solves the normal equations

@@ -1,4 +1,4 @@
-"""COMET's online box refinement: the paper's Algorithm 2 (spec 6.6), on a generic predictor.
+"""COMET's online box refinement: the paper's Algorithm 2 (docs/design.md §4.3), on a generic predictor.
 
 Given the classifier's rough box ``B_e`` in test-crop coordinates::
 
@@ -7,7 +7,7 @@ Given the classifier's rough box ``B_e`` in test-crop coordinates::
         IoU, CLE = predict(B_c)                        ONE forward pass
         g_I = d sum(IoU) / dB_c                        gradient ascent on the IoU ...
         B_c <- B_c + beta   * (g_I,x w, g_I,y h, g_I,w w, g_I,h h)
-        g_C = d E_CLE / dB_c,  E_CLE = sum 1/2 |CLE|^2   ... and descent on the CLE (spec Q5)
+        g_C = d E_CLE / dB_c,  E_CLE = sum 1/2 |CLE|^2   ... and descent on the CLE (docs/decisions.md D5)
         B_c <- B_c - beta_c * (g_C,x w, g_C,y h, g_C,w, g_C,h)
     B_pred = mean of the K = 3 boxes with the best IoU
 
@@ -15,7 +15,7 @@ Both gradients are taken on the graph of the same forward pass (two ``autograd.g
 first keeping the graph), and the two updates are applied one after the other exactly as written in
 Algorithm 2: the IoU step scales all four coordinates by the box's current size, then the CLE step
 scales only x and y, by the size of the box after the IoU step (its "current" size at that line),
-and takes the raw w, h gradient (spec Q6). ``cle_step`` is ``beta_c`` (spec Q5, default = beta = 1).
+and takes the raw w, h gradient (docs/decisions.md D6). ``cle_step`` is ``beta_c`` (D5, default = beta = 1).
 Variants without a CLE head (``predict`` returns ``cle=None``) do the IoU ascent alone, which is
 ATOM's refinement.
 
@@ -72,7 +72,7 @@ def jitter_boxes(
     size_factor: float,
     generator: Optional[torch.Generator] = None,
 ) -> Tensor:
-    """ATOM's initial box set (spec 4.10 step 3): ``box`` followed by ``num`` uniformly jittered copies.
+    """ATOM's initial box set (docs/design.md §5.5): ``box`` followed by ``num`` uniformly jittered copies.
 
     Each copy's centre moves by ``U(-0.5, 0.5) * pos_factor * sqrt(w h)`` and its width and height
     change additively by ``U(-0.5, 0.5) * size_factor * sqrt(w h)``, never below ``min(w, h) / 3``.
@@ -93,7 +93,7 @@ def jitter_boxes(
 
 
 def cle_objective(cle: Tensor, kind: CleObjective = "half_squared_norm") -> Tensor:
-    """Scalar CLE objective minimised by the descent step (spec Q5).
+    """Scalar CLE objective minimised by the descent step (docs/decisions.md D5).
 
     ``half_squared_norm``: ``sum 1/2 |CLE|^2`` (default: its gradient pulls every box towards the
     predicted centre whatever the sign of the error); ``l1``: ``sum |CLE|``; ``sum``: ``sum CLE``
@@ -139,14 +139,14 @@ def refine_boxes(
         iterations: ``n`` (5). With 0, the boxes are only scored.
         step_length: ``beta`` of the IoU ascent (1).
         step_decay: both steps are multiplied by this after every iteration (1: constant).
-        cle_step: step of the CLE descent (spec Q5; 0 disables it).
+        cle_step: step of the CLE descent (docs/decisions.md D5; 0 disables it).
         cle_kind: the CLE objective (:func:`cle_objective`).
         top_k: ``K`` (3).
         maximal_aspect_ratio: boxes with ``w/h`` outside ``(1/r, r)`` are dropped.
         min_size: w and h are clamped to at least this after every step (1 crop pixel).
-        rescore_after_last_step: rank by a forward pass on the final boxes (spec Q10) instead of the
+        rescore_after_last_step: rank by a forward pass on the final boxes (docs/decisions.md D10) instead of the
             scores of the last in-loop pass (Algorithm 2 / ATOM).
-        topk_weighting: ``mean`` (plain mean of the top K, spec Q9) or ``iou`` (weights = IoU scores
+        topk_weighting: ``mean`` (plain mean of the top K, docs/decisions.md D9) or ``iou`` (weights = IoU scores
             mapped to ``[0, 1]`` as ``(s + 1) / 2``, the network's target space).
         closed_form: use the predictor's ``value_and_box_grad`` when it has one (see the module
             docstring); False always differentiates ``predict_fn`` with autograd.

@@ -1,16 +1,16 @@
-"""The COMET tracker: ATOM's online classifier + COMET's IoU/CLE refinement (spec 4.11, paper Alg. 2).
+"""The COMET tracker: ATOM's online classifier + COMET's IoU/CLE refinement (docs/design.md §2, paper Alg. 2).
 
-Public contract (architecture.md)::
+Public contract (docs/design.md §6.2)::
 
     tracker = load_tracker("comet-lite0", device="cpu", **TrackerConfig overrides)
     tracker.initialize(image, (x, y, w, h))
     out = tracker.track(image)          # TrackOutput(box, score, state)
 
-Per frame (spec 4.11):
+Per frame (docs/design.md §2.2):
 
 1. crop the search region (``search_area_scale`` x the target's sqrt-area, resized to the crop size)
    at the previous position and scale;
-2. one backbone pass; the classifier scores its ``block4`` map (spec Q12), the score map is
+2. one backbone pass; the classifier scores its ``block4`` map (docs/decisions.md D12), the score map is
    upsampled and localised (normal / hard_negative / uncertain / not_found);
 3. unless not_found: move to the classifier's peak, then refine the box with the head
    (Algorithm 2: 10 boxes, 5 steps of IoU ascent + CLE descent, mean of the top 3);
@@ -295,7 +295,7 @@ def refine_kwargs(cfg: TrackerConfig) -> dict[str, Any]:
 def predicted_iou(score: float) -> float:
     """The head's refinement score in IoU units, clamped to [0, 1].
 
-    The heads are trained on ``2 * IoU - 1`` targets (spec: IoU-Net's [-1, 1] range), so a score
+    The heads are trained on ``2 * IoU - 1`` targets (IoU-Net's [-1, 1] range, docs/decisions.md D7), so a score
     ``s`` means an IoU of ``(s + 1) / 2``; NaN (no box survived) maps to 0.
     """
     if not math.isfinite(score):
@@ -609,6 +609,7 @@ class Tracker:
             self._redetect_template = first_patch if cfg.redetection else None
             self._recent_template = None
             self._state_evidence = StateEvidence(first_area=float(box[2] * box[3]), first_patch=first_patch)
+            self._disbelieved = 0  # consecutive frames found by the classifier but called lost by the state model
             self.state_features = None
             if cfg.camera_motion_compensation:
                 self._camera_motion = CameraMotionEstimator(
@@ -679,7 +680,7 @@ class Tracker:
             return None
 
     def _modulation(self, feats: Mapping[str, Tensor], T: CropTransform, box: np.ndarray, shifts: np.ndarray) -> Any:
-        """The head's reference modulation from the first frame (R = 1; spec 4.10 / 6.6)."""
+        """The head's reference modulation from the first frame (R = 1; docs/design.md §2.1)."""
         ref = T.box_to_crop(box)
         cfg = self.config
         if not (cfg.iounet_augmentation and cfg.use_augmentation):
@@ -823,12 +824,7 @@ class Tracker:
             with tm.stage("classifier"), torch.no_grad(), _torch_threads(cfg.small_op_threads):
                 found = self._redetect(img)
             if found is not None:
-                self.pos, score, size = found
-                self.target_sz = size
-                self._set_scale(math.sqrt(float(np.prod(self.target_sz)) / float(np.prod(self.base_target_sz))))
-                self.lost_frames = 0
-                self._held_box = None
-                self._virtual_pos = None
+                score = self._jump_to(found)
                 box_out, state = self._output_box(), "uncertain"
                 redetected = True
         elif (cfg.redetection and state == "tracked" and score >= cfg.redetect_min_score and believed
@@ -843,6 +839,21 @@ class Tracker:
         if cfg.state_model == "calibrated":
             score = state_probability(cfg.state_weights, self.state_features)
             state = state_of_probability(score, cfg.state_lost_below, cfg.state_tracked_above)
+            # found by the classifier, disbelieved by the state model for redetect_after frames running:
+            # the tracker is on something else, so look for the target elsewhere (redetect_on_state)
+            self._disbelieved = self._disbelieved + 1 if (state == "lost" and flag != "not_found") else 0
+            if cfg.redetection and cfg.redetect_on_state and self._disbelieved >= cfg.redetect_after:
+                with tm.stage("classifier"), torch.no_grad(), _torch_threads(cfg.small_op_threads):
+                    found = self._redetect(img)
+                if found is not None:
+                    self._disbelieved = 0
+                    c_score = self._jump_to(found)
+                    box_out = self._output_box()
+                    self.last_score = c_score
+                    jumped = Localization(flag, (0.0, 0.0), c_score, 0.0)
+                    self.state_features = self._evidence(img, jumped, flag, None, 0.0, predicted_box, box_out, True, 0)
+                    score = state_probability(cfg.state_weights, self.state_features)
+                    state = state_of_probability(score, cfg.state_lost_below, cfg.state_tracked_above)
         out = TrackOutput(box_out, score, state)
         if cfg.debug:
             self.debug_info = {"frame": self.frame_num, "flag": flag, "localization": loc, "refinement": refined}
@@ -854,6 +865,16 @@ class Tracker:
         tm.total_cpu_seconds += cpu
         tm.cpu_seconds["other"] += max(0.0, cpu - (tm.staged_seconds(cpu=True) - staged_cpu_before))
         return out
+
+    def _jump_to(self, found: tuple[np.ndarray, float, np.ndarray]) -> float:
+        """Move to a re-detected ``(position, classifier score, size)``; returns the score."""
+        self.pos, score, size = found
+        self.target_sz = size
+        self._set_scale(math.sqrt(float(np.prod(self.target_sz)) / float(np.prod(self.base_target_sz))))
+        self.lost_frames = 0
+        self._held_box = None
+        self._virtual_pos = None
+        return float(score)
 
     def _evidence(self, img: np.ndarray, loc: Localization, flag: str, refined: Optional[RefineResult], jump_px: float,
                   predicted_box: np.ndarray, box: np.ndarray, redetected: bool, lost_frames: int) -> np.ndarray:

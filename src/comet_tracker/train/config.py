@@ -1,7 +1,7 @@
 """The training configuration: frozen dataclasses read strictly from TOML.
 
 Every hyper-parameter of the paper (Sec. 3.1 and 4.1) and of the ATOM pipeline COMET inherits
-(spec sections 3 and 6.3-6.5) is a field here under the paper's name or ATOM's exact name, with the
+(docs/design.md §3 and §4.5) is a field here under the paper's name or ATOM's exact name, with the
 paper's value as default. So a config file only lists what differs from the paper, and a typo or a
 wrong type is an error that names the key (``comet_tracker.config``), not a silently ignored setting.
 
@@ -93,7 +93,7 @@ class DatasetConfig:
 
 @dataclass(frozen=True)
 class DataConfig:
-    """Training pairs (spec 3.2, ATOM's ``interval`` sampler; paper: max gap 50 frames)."""
+    """Training pairs (docs/design.md §3.1, ATOM's ``interval`` sampler; paper: max gap 50 frames)."""
 
     datasets: tuple[DatasetConfig, ...] = ()
     max_gap: int = 50  # paper's zeta
@@ -133,7 +133,7 @@ class ValidationConfig:
 
 @dataclass(frozen=True)
 class ProcessingConfig:
-    """Training samples (paper Sec. 3.1 / 4.1, spec 3.3 and 6.3-6.5).
+    """Training samples (paper Sec. 3.1 / 4.1, docs/design.md §3.2).
 
     Crops: area ``search_area_factor^2`` x target, resized to ``output_size``. The reference crop is
     centred on the target (zero jitter); the test crop is perturbed with ATOM's box jitter. Test
@@ -143,7 +143,7 @@ class ProcessingConfig:
 
     search_area_factor: float = 5.0
     output_size: int = 288
-    # ATOM's box jitter that places the crop (spec 3.3 step 2): reference none, test 4.5 / 0.5.
+    # ATOM's box jitter that places the crop (docs/design.md §3.2): reference none, test 4.5 / 0.5.
     center_jitter_factor: float = 4.5
     scale_jitter_factor: float = 0.5
     reference_center_jitter_factor: float = 0.0
@@ -163,7 +163,7 @@ class ProcessingConfig:
     sigma_factors: tuple[float, ...] = DEFAULT_SIGMA_FACTORS  # the "randomly selected variance"
     on_exhaust: Literal["best", "last"] = "best"
     integer_rounding: bool = True
-    cle_clamp: float = 1.0  # CLE targets "normalised to [-1, 1]" by clamping (spec Q7)
+    cle_clamp: float = 1.0  # CLE targets "normalised to [-1, 1]" by clamping (docs/decisions.md D7)
     antialias: bool = True  # area-average before shrinking a crop by > 2x
 
     def __post_init__(self) -> None:
@@ -201,7 +201,7 @@ class LossConfig:
 
 @dataclass(frozen=True)
 class OptimizerConfig:
-    """Adam with coupled L2 weight decay and a step decay (paper Sec. 4.1, spec 6.5)."""
+    """Adam with coupled L2 weight decay and a step decay (paper Sec. 4.1, docs/design.md §3.5)."""
 
     lr: float = 1e-4
     weight_decay: float = 1e-5

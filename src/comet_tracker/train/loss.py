@@ -1,4 +1,4 @@
-"""COMET's multitask loss ``L = L_IoU + lambda * L_CLE`` (paper Sec. 3.2, Eq. 1-2; spec 6.4).
+"""COMET's multitask loss ``L = L_IoU + lambda * L_CLE`` (paper Sec. 3.2, Eq. 1-2; docs/design.md §3.4).
 
 * ``L_IoU``: mean squared error between predicted and target IoU, both in ``[-1, 1]``
   (target ``2 * IoU - 1``), averaged over every image, reference group and proposal.
@@ -6,10 +6,10 @@
   (i.e. ``beta = 1``), on each of the two CLE components, averaged over every element.
 * ``lambda`` (``lambda_cle``) balances the two; the paper uses 4.
 
-Every reference group is regressed to the same test targets (spec Q8): targets ``(B, N)`` and
+Every reference group is regressed to the same test targets (docs/decisions.md D8): targets ``(B, N)`` and
 ``(B, N, 2)`` broadcast over the ``R`` groups of the predictions. Averaging over all elements (rather
-than summing the CLE components per proposal) is the spec's reading of the paper's per-proposal
-formula (6.4 [INTERP]). Variants without a CLE head (A1-A3, atom) pass ``cle_pred=None`` and get
+than summing the CLE components per proposal) is this project's reading of the paper's per-proposal
+formula (docs/decisions.md D17). Variants without a CLE head (A1-A3, atom) pass ``cle_pred=None`` and get
 ``L = L_IoU``.
 """
 from __future__ import annotations
@@ -92,7 +92,7 @@ def make_targets(gt: Tensor, proposals: Tensor, cle_clamp: float = 1.0) -> tuple
     Args:
         gt: ``(B, 4)`` xywh test ground truth in crop pixels (``G_{t+zeta}``).
         proposals: ``(B, N, 4)`` xywh test proposals in the same crop.
-        cle_clamp: CLE targets are clipped to ``[-cle_clamp, cle_clamp]`` (spec Q7: "normalised to
+        cle_clamp: CLE targets are clipped to ``[-cle_clamp, cle_clamp]`` (docs/decisions.md D7: "normalised to
             [-1, 1]" read as clamping).
     """
     if not isinstance(gt, Tensor) or gt.dim() != 2 or gt.shape[-1] != 4:

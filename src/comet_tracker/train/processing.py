@@ -1,6 +1,6 @@
 """The paper's training samples: crops, augmentation, proposals and targets (Sec. 3.1, 4.1).
 
-For one pair (reference frame t, test frame t + zeta) this builds, in the spec's order (3.3, 6.3-6.5):
+For one pair (reference frame t, test frame t + zeta) this builds, in this order (docs/design.md §3.2):
 
 1. one joint grayscale draw (p = 0.05) for both crops (ATOM);
 2. the reference crop: a square of area ``5^2`` x target centred on the target (no jitter), resized
@@ -40,7 +40,7 @@ SAMPLE_KEYS = ("ref_image", "test_image", "ref_boxes", "proposals", "iou_target"
 
 
 def jitter_box(box: np.ndarray, center_factor: float, scale_factor: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """ATOM's crop-placement jitter (spec 3.3 step 2): ``(centre', size')`` of the window's box.
+    """ATOM's crop-placement jitter (docs/design.md §3.2): ``(centre', size')`` of the window's box.
 
     ``wh' = wh * exp(N(0,1) * scale_factor)`` per axis, ``c' = c + sqrt(w'h') * center_factor *
     (U(0,1) - 0.5)`` per axis. The four numbers are always drawn, so the stream is the same for any

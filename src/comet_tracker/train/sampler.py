@@ -1,4 +1,4 @@
-"""Training pairs: which reference and test frame of which sequence (spec 3.2, paper Sec. 4.1).
+"""Training pairs: which reference and test frame of which sequence (docs/design.md §3.1, paper Sec. 4.1).
 
 ATOM's ``interval`` sampler with one reference and one test frame: a dataset is drawn with the
 configured weights, a usable sequence uniformly, the reference frame uniformly among the visible

@@ -1,6 +1,6 @@
 """``comet-tracker train``: offline training of the COMET head, single process or DDP, resumable.
 
-The recipe is the paper's (Sec. 4.1, spec 6.5): the frozen ImageNet backbone gives block3/block4
+The recipe is the paper's (Sec. 4.1, docs/design.md §3.5): the frozen ImageNet backbone gives block3/block4
 features of a reference and a test crop; only the head is trained, with Adam (lr 1e-4, weight decay
 1e-5), a x0.2 step every 15 epochs, 60 epochs of 64,000 pairs in batches of 64, and the multitask
 loss ``L_IoU + 4 L_CLE``. Everything is a field of :class:`~comet_tracker.train.config.TrainConfig`.
