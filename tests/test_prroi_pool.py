@@ -195,7 +195,7 @@ def test_gradcheck_features_and_roi_coordinates():
 
 
 def test_roi_gradient_matches_the_edge_formula():
-    """d out / d x1 for a 1x1 bin = (-(1/bh) * integral over y of f(x1, y) + out) / bw (spec 2.2)."""
+    """d out / d x1 for a 1x1 bin = (-(1/bh) * integral over y of f(x1, y) + out) / bw (docs/design.md §5.6)."""
     gen = np.random.default_rng(7)
     fmap = gen.standard_normal((1, 1, 6, 6))
     x1, y1, x2, y2 = 1.3, 0.7, 3.9, 4.2
@@ -216,7 +216,7 @@ def test_degenerate_and_inverted_rois_have_zero_output_and_gradient():
     assert torch.equal(out, torch.zeros_like(out))
     out.sum().backward()
     assert torch.isfinite(coords.grad).all() and torch.isfinite(fmap.grad).all()
-    # Inverted boxes: exactly zero gradient everywhere (spec 2.3).
+    # Inverted boxes: exactly zero gradient everywhere (docs/design.md §5.6).
     assert torch.equal(coords.grad[1:], torch.zeros_like(coords.grad[1:]))
     assert torch.equal(fmap.grad, torch.zeros_like(fmap.grad))
 

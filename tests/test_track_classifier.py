@@ -1,4 +1,4 @@
-"""ATOM's online classifier (spec 4.3-4.9): operators, labels, memory, solvers, localisation, a sequence."""
+"""ATOM's online classifier (docs/design.md §5.1-5.4): operators, labels, memory, solvers, localisation, a sequence."""
 from __future__ import annotations
 
 import math

@@ -1,4 +1,4 @@
-"""TrackerConfig: every ATOM parameter of spec 4.1 with its default, COMET's fields, strict TOML loading."""
+"""TrackerConfig: every ATOM parameter (docs/design.md §5.8) with its default, COMET's fields, strict TOML loading."""
 from __future__ import annotations
 
 import dataclasses
@@ -13,7 +13,7 @@ from comet_tracker.track.config import (
     tracker_config_from_dict,
 )
 
-# spec 4.1, value column (ATOM parameter/atom/default.py)
+# ATOM parameter/atom/default.py values (docs/design.md §5.8)
 SPEC_DEFAULTS = {
     "debug": 0,
     "visualization": False,
@@ -74,7 +74,7 @@ SPEC_DEFAULTS = {
     "use_classifier": True,
     "use_iounet_pos_for_learning": True,
     "use_projection_matrix": True,
-    # spec Q12 / COMET Algorithm 2 / Q5, Q9, Q10
+    # docs/decisions.md D12 / COMET Algorithm 2 / D5, D9, D10
     "classifier_feature": "block4",
     "normalize_power": 2,
     "cle_step": 1.0,

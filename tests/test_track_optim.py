@@ -1,4 +1,4 @@
-"""Gauss-Newton / conjugate-gradient solvers of the online classifier (spec 4.7)."""
+"""Gauss-Newton / conjugate-gradient solvers of the online classifier (docs/design.md §5.2)."""
 from __future__ import annotations
 
 import pytest

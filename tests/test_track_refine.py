@@ -64,7 +64,7 @@ def test_cle_descent_alone_reduces_the_centre_error():
     r = refine_boxes(cle_only, boxes, iterations=5, cle_step=1.0, top_k=10)
     norm1 = center_location_error(GT, r.boxes).norm(dim=1)
     assert bool((norm1 < norm0).all())
-    # A step of about the target width is the Newton-like jump of spec Q5.
+    # A step of about the target width is the Newton-like jump of docs/decisions.md D5.
     r = refine_boxes(cle_only, boxes, iterations=5, cle_step=35.0, top_k=10)
     assert center_error(r.boxes, GT).max().item() < 0.2 * center_error(boxes, GT).max().item()
 
@@ -113,7 +113,7 @@ def test_topk_uses_last_in_loop_scores_unless_rescored():
     boxes = start_boxes()
     r = refine_boxes(predict, boxes, iterations=3)
     assert len(calls) == 3
-    # scores belong to the boxes of the third forward pass (one step stale, spec Q10)
+    # scores belong to the boxes of the third forward pass (one step stale, docs/decisions.md D10)
     torch.testing.assert_close(r.scores, (2.0 * box_iou(calls[-1], GT) - 1.0))
     calls.clear()
     r2 = refine_boxes(predict, boxes, iterations=3, rescore_after_last_step=True)
