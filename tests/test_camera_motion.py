@@ -228,3 +228,24 @@ def test_a_target_panned_out_of_view_is_lost_until_the_view_returns(lookalike):
             assert np.hypot(*(c - centres[i])) < 5 or centres[i, 0] < 7, (i, c, centres[i])
     # back in view at the end of the pan: found again where it is
     assert np.hypot(*(c - centres[-1])) < 5 and out.state != "lost"
+
+
+def test_a_pan_that_leaves_few_corners_in_view_is_still_measured(shared_data):
+    """``out_of_view`` on a real drone video: in one frame the view slides 217 px, so most of the last
+    frame's corners leave the new view (and a black border fills it). The corners are chosen where the
+    phase-correlation shift keeps them in view; the translation is measured within a few pixels."""
+    from comet_tracker.data import load_dataset
+    from comet_tracker.eval.perturb import parse_perturbations, perturb_sequence
+
+    seq = load_dataset("folder", shared_data / "real", sequences="uav123_truck2")[0]
+    ps = perturb_sequence(seq, parse_perturbations(["out_of_view=20"]))
+    est = CameraMotionEstimator()
+    est.reset(ps.frame(17))
+    shifts = []
+    for i in range(18, 25):
+        m = est.estimate(ps.frame(i), ps.boxes[i - 1])
+        assert m is not None, i
+        shifts.append(m.translation)
+    # the perturbation's own pan (vertical) plus the drone's drift of about -8 px/frame in x
+    jump = shifts[23 - 18]
+    assert abs(jump[1] - 217.0) < 4.0 and abs(jump[0] + 8.0) < 4.0, shifts

@@ -28,7 +28,10 @@ Method (a few ms per 1280x720 frame on one core; ``benchmarks/camera_motion.py``
 4. A 4-degree-of-freedom similarity (translation, rotation, uniform scale) is fitted with RANSAC
    (``ransac_threshold`` px at the downscaled size). It is accepted only with at least
    ``min_inliers`` inliers that are at least ``min_inlier_ratio`` of the tracked points, and a
-   plausible scale change; otherwise the estimate is ``None`` and the tracker does not compensate.
+   plausible scale change. Otherwise, when the phase correlation's peak response reaches
+   ``phase_min_response`` (a fast pan that leaves too few corners in view of both frames), its
+   translation alone is the estimate (``inliers == 0``); failing that the estimate is ``None`` and
+   the tracker does not compensate.
 
 The result maps previous-frame pixel coordinates to current-frame ones (full resolution, 2x3).
 """
@@ -73,7 +76,7 @@ class CameraMotionEstimator:
     def __init__(self, max_side: int = 256, max_corners: int = 80, min_inliers: int = 12,
                  min_inlier_ratio: float = 0.3, ransac_threshold: float = 1.0, target_margin: float = 2.0,
                  backward_check: bool = False, max_backward_error: float = 1.0, max_scale_change: float = 1.1,
-                 window: int = 11, levels: int = 3) -> None:
+                 window: int = 11, levels: int = 3, phase_min_response: float = 0.3) -> None:
         if max_side < 32:
             raise ValueError(f"max_side: expected at least 32 px, got {max_side}")
         if max_corners < 4 or min_inliers < 3:
@@ -89,6 +92,7 @@ class CameraMotionEstimator:
         self.window = int(window)
         self.levels = int(levels)
         self.max_scale_change = float(max_scale_change)
+        self.phase_min_response = float(phase_min_response)
         self._prev: Optional[np.ndarray] = None
         self._points: Optional[np.ndarray] = None  # the last inliers, in the previous frame's small pixels
         self._window: Optional[np.ndarray] = None
@@ -112,6 +116,14 @@ class CameraMotionEstimator:
         self._points = None
         self.last = None
 
+    def _translation_only(self, shift: np.ndarray, response: float) -> Optional[MotionEstimate]:
+        """A pure translation from the phase correlation (working px), if its peak is sharp enough."""
+        if not (math.isfinite(float(response)) and response >= self.phase_min_response and np.all(np.isfinite(shift))):
+            return None
+        m = np.array([[1.0, 0.0, float(shift[0]) / self._scale], [0.0, 1.0, float(shift[1]) / self._scale]])
+        self.last = MotionEstimate(m, 0, 0)
+        return self.last
+
     def estimate(self, image: np.ndarray, target_box: Optional[np.ndarray] = None) -> Optional[MotionEstimate]:
         """Motion from the previous frame to ``image``; ``target_box`` (xywh, previous frame) is masked.
 
@@ -133,45 +145,59 @@ class CameraMotionEstimator:
             x1, y1 = min(mask.shape[1], int(math.ceil(cx + hw))), min(mask.shape[0], int(math.ceil(cy + hh)))
             if x1 > x0 and y1 > y0:
                 mask[y0:y1, x0:x1] = 0
-        p0 = None
-        if carried is not None:
-            xi = np.clip(carried[:, 0].astype(np.int64), 0, mask.shape[1] - 1)
-            yi = np.clip(carried[:, 1].astype(np.int64), 0, mask.shape[0] - 1)
-            keep = carried[mask[yi, xi] > 0]  # never the target's own points
-            if len(keep) >= max(self.min_inliers, self.max_corners // 2):
-                p0 = keep.reshape(-1, 1, 2).astype(np.float32)
-        if p0 is None:
-            min_dist = max(4.0, 0.6 * math.sqrt(prev.size / max(self.max_corners, 1)))
-            p0 = cv2.goodFeaturesToTrack(prev, self.max_corners, 0.01, min_dist, mask=mask, blockSize=5)
-        if p0 is None or len(p0) < self.min_inliers:
-            return None
-        lk = dict(winSize=(self.window, self.window), maxLevel=self.levels,
-                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 10, 0.03))
         # a global shift first (phase correlation of the whole frames), so jumps larger than the
         # flow's reach (fast yaw, dropped frames) start the flow near the answer
         # (at half the working size: the guess only has to land within the flow's reach)
         prev_half, cur_half = cv2.pyrDown(prev), cv2.pyrDown(cur)
         if self._window is None or self._window.shape != prev_half.shape:
             self._window = cv2.createHanningWindow((prev_half.shape[1], prev_half.shape[0]), cv2.CV_32F)
-        (dx, dy), _ = cv2.phaseCorrelate(prev_half.astype(np.float32), cur_half.astype(np.float32), self._window)
-        guess = (p0 + 2.0 * np.array([dx, dy], dtype=np.float32)).astype(np.float32)
+        (dx, dy), response = cv2.phaseCorrelate(prev_half.astype(np.float32), cur_half.astype(np.float32), self._window)
+        shift = 2.0 * np.array([dx, dy], dtype=np.float32)
+        # when the flow cannot confirm a motion, a sharp phase-correlation peak alone still gives the
+        # translation (a fast pan that leaves few corners in view of both frames)
+        fallback = self._translation_only(shift, response)
+        h_s, w_s = prev.shape
+        p0 = None
+        if carried is not None:
+            xi = np.clip(carried[:, 0].astype(np.int64), 0, mask.shape[1] - 1)
+            yi = np.clip(carried[:, 1].astype(np.int64), 0, mask.shape[0] - 1)
+            keep = carried[mask[yi, xi] > 0]  # never the target's own points
+            moved = keep + shift
+            keep = keep[(moved[:, 0] >= 0) & (moved[:, 0] < w_s) & (moved[:, 1] >= 0) & (moved[:, 1] < h_s)]
+            if len(keep) >= max(self.min_inliers, self.max_corners // 2):
+                p0 = keep.reshape(-1, 1, 2).astype(np.float32)
+        if p0 is None:
+            # only where the shifted frame still sees it: a large pan leaves most of the old view
+            x0, x1 = int(max(0.0, -shift[0])), int(min(w_s, w_s - shift[0]))
+            y0, y1 = int(max(0.0, -shift[1])), int(min(h_s, h_s - shift[1]))
+            mask[:, :max(0, x0)] = 0
+            mask[:, max(0, x1):] = 0
+            mask[:max(0, y0), :] = 0
+            mask[max(0, y1):, :] = 0
+            min_dist = max(4.0, 0.6 * math.sqrt(prev.size / max(self.max_corners, 1)))
+            p0 = cv2.goodFeaturesToTrack(prev, self.max_corners, 0.01, min_dist, mask=mask, blockSize=5)
+        if p0 is None or len(p0) < self.min_inliers:
+            return None  # a frame without texture to follow: phase correlation means nothing there either
+        lk = dict(winSize=(self.window, self.window), maxLevel=self.levels,
+                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 10, 0.03))
+        guess = (p0 + shift).astype(np.float32)
         p1, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, guess, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
         if p1 is None:
-            return None
+            return fallback
         ok = st.reshape(-1) == 1
         if self.backward_check:
             back, st_b, _ = cv2.calcOpticalFlowPyrLK(cur, prev, p1, None, **lk)
             ok &= (st_b.reshape(-1) == 1) & (np.linalg.norm((back - p0).reshape(-1, 2), axis=1) <= self.max_backward_error)
         a, b = p0.reshape(-1, 2)[ok], p1.reshape(-1, 2)[ok]
         if len(a) < self.min_inliers:
-            return None
+            return fallback
         m, inl = cv2.estimateAffinePartial2D(a, b, method=cv2.RANSAC, ransacReprojThreshold=self.ransac_threshold,
                                              maxIters=200, confidence=0.99)
         if m is None or inl is None:
-            return None
+            return fallback
         n_in = int(inl.sum())
         if n_in < self.min_inliers or n_in < self.min_inlier_ratio * len(a):
-            return None
+            return fallback
         m = m.astype(np.float64)
         scale = math.hypot(m[0, 0], m[1, 0])
         if not (1.0 / self.max_scale_change <= scale <= self.max_scale_change) or not np.all(np.isfinite(m)):
