@@ -189,6 +189,7 @@ def test_the_default_model_ships_its_fitted_state_and_atom_s_is_one_setting_away
     assert list(tr.config.state_weights) == pytest.approx(settings["state_weights"])
     assert 0.0 < tr.config.state_lost_below <= tr.config.state_tracked_above < 1.0
     assert load_tracker("comet-lite0", state_model="classifier").config.state_model == "classifier"
+    assert tr.config.out_of_view_veto and tr.config.camera_motion_compensation  # the veto needs the camera's motion
 
 
 @pytest.mark.parametrize("gate", [False, True])

@@ -97,7 +97,9 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
     """A preset of the bundled comet-lite0 head: its tracker settings differ, the file is the same.
 
     Beyond the paper, for drone video (README "Drone video"): camera-motion compensation and
-    re-detection, chosen on generated clips that serve for nothing else. For speed (README "Speed"):
+    re-detection, chosen on generated clips that serve for nothing else, and the out-of-view veto
+    (chosen on six other generated clips, ``synth --seed 900``), and the calibrated lost state of
+    ``state_file``. For speed (README "Speed"):
     a ``crop`` px search crop covering ``crop / 288`` of the paper's search area of 5 target sizes,
     so the target keeps the pixel size the head was trained at and only the context shrinks (the
     backbone sees ``(crop / 288)**2`` of the paper's pixels), and ``refinement_steps`` Algorithm-2
@@ -113,7 +115,7 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
         licence=_LITE_LICENCE,
         training_data="see the model card (comet-lite0.json beside the weights)",
         tracker={
-            "camera_motion_compensation": True, "redetection": True,
+            "camera_motion_compensation": True, "redetection": True, "out_of_view_veto": True,
             "min_image_sample_size": float(crop) ** 2, "max_image_sample_size": float(crop) ** 2,
             "search_area_scale": 5.0 * crop / 288.0, "box_refinement_iter": int(refinement_steps),
         },
