@@ -232,8 +232,8 @@ def test_a_target_panned_out_of_view_is_lost_until_the_view_returns(lookalike):
 
 def test_a_pan_that_leaves_few_corners_in_view_is_still_measured(shared_data):
     """``out_of_view`` on a real drone video: in one frame the view slides 217 px, so most of the last
-    frame's corners leave the new view (and a black border fills it). The corners are chosen where the
-    phase-correlation shift keeps them in view; the translation is measured within a few pixels."""
+    frame's corners leave the new view (and a black border fills it), too few for the flow to confirm
+    a motion; the sharp phase-correlation peak still gives the translation, within a few pixels."""
     from comet_tracker.data import load_dataset
     from comet_tracker.eval.perturb import parse_perturbations, perturb_sequence
 

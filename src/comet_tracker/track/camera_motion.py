@@ -156,27 +156,18 @@ class CameraMotionEstimator:
         # when the flow cannot confirm a motion, a sharp phase-correlation peak alone still gives the
         # translation (a fast pan that leaves few corners in view of both frames)
         fallback = self._translation_only(shift, response)
-        h_s, w_s = prev.shape
         p0 = None
         if carried is not None:
             xi = np.clip(carried[:, 0].astype(np.int64), 0, mask.shape[1] - 1)
             yi = np.clip(carried[:, 1].astype(np.int64), 0, mask.shape[0] - 1)
             keep = carried[mask[yi, xi] > 0]  # never the target's own points
-            moved = keep + shift
-            keep = keep[(moved[:, 0] >= 0) & (moved[:, 0] < w_s) & (moved[:, 1] >= 0) & (moved[:, 1] < h_s)]
             if len(keep) >= max(self.min_inliers, self.max_corners // 2):
                 p0 = keep.reshape(-1, 1, 2).astype(np.float32)
         if p0 is None:
-            # only where the shifted frame still sees it: a large pan leaves most of the old view
-            x0, x1 = int(max(0.0, -shift[0])), int(min(w_s, w_s - shift[0]))
-            y0, y1 = int(max(0.0, -shift[1])), int(min(h_s, h_s - shift[1]))
-            mask[:, :max(0, x0)] = 0
-            mask[:, max(0, x1):] = 0
-            mask[:max(0, y0), :] = 0
-            mask[max(0, y1):, :] = 0
             min_dist = max(4.0, 0.6 * math.sqrt(prev.size / max(self.max_corners, 1)))
             p0 = cv2.goodFeaturesToTrack(prev, self.max_corners, 0.01, min_dist, mask=mask, blockSize=5)
         if p0 is None or len(p0) < self.min_inliers:
+            self.last = None
             return None  # a frame without texture to follow: phase correlation means nothing there either
         lk = dict(winSize=(self.window, self.window), maxLevel=self.levels,
                   criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 10, 0.03))
