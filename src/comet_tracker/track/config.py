@@ -203,8 +203,9 @@ class TrackerConfig:
             ``False`` is the paper's behaviour.
         cmc_max_side, cmc_max_corners, cmc_min_inliers: the estimator's working size (longer side,
             px), the number of corners followed, and the RANSAC inliers it needs to trust a frame.
-        out_of_view_veto: with ``camera_motion_compensation``, a frame where the camera's motion
-            carries the last box wholly out of the frame is a lost frame whatever the classifier
+        out_of_view_veto: with ``camera_motion_compensation``, once the camera's motion carries a
+            tracked target's box wholly out of the frame, every frame until the prediction comes
+            back into view is a lost frame whatever the classifier
             finds inside it (the target cannot be there; a look-alike can): nothing is learnt, the
             search follows the predicted position beyond the edge, and re-detection waits until
             the prediction comes back into view or ``out_of_view_patience`` lost frames have passed

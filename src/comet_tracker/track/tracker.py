@@ -610,6 +610,7 @@ class Tracker:
             self._recent_template = None
             self._state_evidence = StateEvidence(first_area=float(box[2] * box[3]), first_patch=first_patch)
             self._disbelieved = 0  # consecutive frames found by the classifier but called lost by the state model
+            self._vetoing = False  # the out-of-view veto holds (the target was carried out of view while tracked)
             self.state_features = None
             if cfg.camera_motion_compensation:
                 self._camera_motion = CameraMotionEstimator(
@@ -735,9 +736,13 @@ class Tracker:
                 if self._camera_motion is not None:
                     self._compensate_camera_motion(img)
                 predicted_box = np.concatenate([self._predicted_centre - predicted_sz / 2.0, predicted_sz])
-                # the camera carried the last box wholly out of view: the target cannot be in this frame
+                # the camera carried the last box wholly out of view: the target cannot be in this frame.
+                # Only from a tracked target (or one already vetoed): a lost target's predicted position
+                # follows the background, which a camera that follows its target leaves behind.
                 out_of_view = (cfg.out_of_view_veto and self._camera_motion is not None
-                               and outside_share(predicted_box, self.image_wh) >= 1.0)
+                               and outside_share(predicted_box, self.image_wh) >= 1.0
+                               and (self._vetoing or self.lost_frames == 0))
+                self._vetoing = out_of_view
                 if out_of_view:
                     self._virtual_pos = self._predicted_centre.copy()
                 pos_before = self.pos.copy()
