@@ -74,9 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         by_variant = {}
         for v in variants:
             idx = [i for i, src in enumerate(samples.sources) if src.split("|")[1] == v]
-            sub = type(samples)(samples.X[idx], samples.on_target[idx], samples.scores[idx],
-                                [samples.states[i] for i in idx], [samples.sources[i] for i in idx])
-            by_variant[v] = summarize_states(sub)
+            by_variant[v] = summarize_states(samples.subset(idx))
         print(json.dumps({"overall": summarize_states(samples), "variants": by_variant}, indent=2))
         return 0
     fitted = fit_state_model(samples, l2=args.l2, tracked_above=args.tracked_above)

@@ -147,6 +147,8 @@ __all__ = [
     "LOST_IOU",
     "LostStateCounts",
     "lost_state_counts",
+    "lost_counts",
+    "on_target_frames",
 ]
 
 PRECISION_THRESHOLDS = np.arange(0, 51, dtype=np.float64)  # pixels, 0..50
@@ -631,17 +633,28 @@ class LostStateCounts:
         return self.correct / self.actual if self.actual else float("nan")
 
 
+def on_target_frames(pred: np.ndarray, gt: np.ndarray, visible: np.ndarray) -> np.ndarray:
+    """Per frame, whether box ``pred`` is on the target: visible, finite, IoU >= ``LOST_IOU`` (the
+    complement is what the ``lost`` state is scored against)."""
+    p, g, v = np.asarray(pred, np.float64), np.asarray(gt, np.float64), np.asarray(visible, bool)
+    ok = v & np.isfinite(g).all(axis=1) & np.isfinite(p).all(axis=1)
+    iou = np.zeros(len(ok))
+    if ok.any():
+        iou[ok] = box_iou(p[ok], g[ok])
+    return ok & (iou >= LOST_IOU)
+
+
+def lost_counts(said_lost: np.ndarray, on_target_frames: np.ndarray) -> LostStateCounts:
+    """:class:`LostStateCounts` of frames where the tracker said ``lost`` (``said_lost``) against the truth."""
+    reported, actual = np.asarray(said_lost, bool), ~np.asarray(on_target_frames, bool)
+    return LostStateCounts(frames=int(actual.size), reported=int(reported.sum()), actual=int(actual.sum()),
+                           correct=int((reported & actual).sum()))
+
+
 def lost_state_counts(states: Sequence[str], pred: np.ndarray, gt: np.ndarray, visible: np.ndarray) -> LostStateCounts:
     """:class:`LostStateCounts` of one run: ``states`` per frame (row 0, the init, is skipped)."""
     n = min(len(states), pred.shape[0], gt.shape[0], visible.shape[0])
     if n <= 1:
         return LostStateCounts()
-    p, g, v = np.asarray(pred[1:n], np.float64), np.asarray(gt[1:n], np.float64), np.asarray(visible[1:n], bool)
-    ok = v & np.isfinite(g).all(axis=1) & np.isfinite(p).all(axis=1)
-    iou = np.zeros(n - 1)
-    if ok.any():
-        iou[ok] = box_iou(p[ok], g[ok])
-    actual = ~ok | (iou < LOST_IOU)
     reported = np.array([s == "lost" for s in states[1:n]], dtype=bool)
-    return LostStateCounts(frames=n - 1, reported=int(reported.sum()), actual=int(actual.sum()),
-                           correct=int((reported & actual).sum()))
+    return lost_counts(reported, on_target_frames(pred[1:n], gt[1:n], visible[1:n]))

@@ -16,9 +16,8 @@ from typing import Any, Callable, Iterable, Optional
 import numpy as np
 
 from ..data.sequence import Sequence
-from ..geometry import box_iou
 from ..track.state_model import STATE_FEATURES, choose_lost_threshold, fit_logistic
-from .metrics import LOST_IOU
+from .metrics import lost_counts, on_target_frames
 
 __all__ = ["StateSamples", "collect_state_samples", "fit_state_model", "calibration_error", "lost_precision_recall",
            "summarize_states", "run_many"]
@@ -44,15 +43,11 @@ class StateSamples:
     def __len__(self) -> int:
         return int(self.on_target.shape[0])
 
-
-def _on_target(seq: Sequence, boxes: np.ndarray) -> np.ndarray:
-    gt = np.asarray(seq.boxes, np.float64)
-    vis = np.ones(len(seq), bool) if seq.visible is None else np.asarray(seq.visible, bool)
-    ok = vis & np.isfinite(gt).all(axis=1)
-    iou = np.zeros(len(seq))
-    if ok.any():
-        iou[ok] = box_iou(boxes[ok], gt[ok])
-    return ok & (iou >= LOST_IOU)
+    def subset(self, idx: Iterable[int]) -> "StateSamples":
+        """The frames at positions ``idx``."""
+        i = list(idx)
+        return StateSamples(self.X[i], self.on_target[i], self.scores[i], [self.states[k] for k in i],
+                            [self.sources[k] for k in i])
 
 
 def collect_state_samples(tracker: Any, seq: Sequence, label: str = "") -> StateSamples:
@@ -80,7 +75,8 @@ def collect_state_samples(tracker: Any, seq: Sequence, label: str = "") -> State
         states.append(str(out.state))
     if not feats:
         return StateSamples()
-    return StateSamples(np.stack(feats), _on_target(seq, boxes)[1:], np.asarray(scores), states,
+    visible = np.ones(n, bool) if seq.visible is None else seq.visible
+    return StateSamples(np.stack(feats), on_target_frames(boxes, seq.boxes, visible)[1:], np.asarray(scores), states,
                         [f"{seq.name}|{label}"] * len(feats))
 
 
@@ -100,11 +96,10 @@ def calibration_error(p: np.ndarray, y: np.ndarray, bins: int = 10) -> dict[str,
     return {"ece": float(ece), "brier": float(np.mean((p - y) ** 2))}
 
 
-def lost_precision_recall(said_lost: np.ndarray, on_target: np.ndarray) -> tuple[float, float]:
+def lost_precision_recall(said_lost: np.ndarray, on_target_frames: np.ndarray) -> tuple[float, float]:
     """Precision and recall of ``lost`` against "not on the target" (NaN where undefined)."""
-    said, lost = np.asarray(said_lost, bool), ~np.asarray(on_target, bool)
-    tp = float((said & lost).sum())
-    return (tp / said.sum() if said.any() else float("nan"), tp / lost.sum() if lost.any() else float("nan"))
+    c = lost_counts(said_lost, on_target_frames)
+    return c.precision, c.recall
 
 
 def fit_state_model(samples: StateSamples, l2: float = 1e-2, tracked_above: float = 0.8) -> dict[str, Any]:

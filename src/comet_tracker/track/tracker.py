@@ -731,11 +731,10 @@ class Tracker:
                     self._pending.append((due, self._submit(self._update_classifier, self.classifier, *args, training=True)))
                 self.frame_num += 1
                 # where the last box is expected now (moved with the camera; may lie beyond the frame)
-                self._predicted_centre = (self._virtual_pos if self._virtual_pos is not None else self.pos).copy()
-                predicted_sz = self.target_sz.copy()
+                predicted_centre = (self._virtual_pos if self._virtual_pos is not None else self.pos).copy()
                 if self._camera_motion is not None:
-                    self._compensate_camera_motion(img)
-                predicted_box = np.concatenate([self._predicted_centre - predicted_sz / 2.0, predicted_sz])
+                    predicted_centre = self._compensate_camera_motion(img, predicted_centre)
+                predicted_box = np.concatenate([predicted_centre - self.target_sz / 2.0, self.target_sz])
                 # the camera carried the last box wholly out of view: the target cannot be in this frame.
                 # Only from a tracked target (or one already vetoed): a lost target's predicted position
                 # follows the background, which a camera that follows its target leaves behind.
@@ -744,7 +743,7 @@ class Tracker:
                                and (self._vetoing or self.lost_frames == 0))
                 self._vetoing = out_of_view
                 if out_of_view:
-                    self._virtual_pos = self._predicted_centre.copy()
+                    self._virtual_pos = predicted_centre.copy()
                 pos_before = self.pos.copy()
                 T = self._crop_transform()
                 crop = self._to_tensor(sample_crop(img, T)[None])
@@ -983,22 +982,25 @@ class Tracker:
                 best = (self._clamp_position(pos), float(loc.score), size)
         return best
 
-    def _compensate_camera_motion(self, img: np.ndarray) -> None:
-        """Move the search centre (and a lost target's held box) with the camera (config docstring)."""
+    def _compensate_camera_motion(self, img: np.ndarray, centre: np.ndarray) -> np.ndarray:
+        """Move the search centre (and a lost target's held box) with the camera (config docstring).
+
+        ``centre`` is where the target was (unclamped while it is lost); returns where the camera's
+        motion carries it, unclamped (``centre`` itself when the motion is not trusted)."""
         prev_box = np.concatenate([self.pos - self.target_sz / 2.0, self.target_sz])
         est = self._camera_motion.estimate(img, prev_box)
         self.camera_motion = est
         if est is None:
-            return
+            return centre
         # While the target is lost, its position may leave the frame (a pan): it is followed
         # unclamped, so that when the view comes back the search region comes back with it.
-        moved = apply_motion(est.matrix, self._virtual_pos if self._virtual_pos is not None else self.pos)
-        self._predicted_centre = moved
+        moved = apply_motion(est.matrix, centre)
         self.pos = self._clamp_position(moved)
         self._virtual_pos = moved if (self.lost_frames > 0 and not np.array_equal(moved, self.pos)) else None
         if self._held_box is not None:
             c = apply_motion(est.matrix, self._held_box[:2] + self._held_box[2:] / 2.0)
             self._held_box = clamp_to_image(np.concatenate([c - self._held_box[2:] / 2.0, self._held_box[2:]]), *self.image_wh)
+        return moved
 
     def _motion_update(self, flag: str, pos_before: np.ndarray) -> np.ndarray:
         """The box to report for this frame; keeps the velocity and, while the target is lost, moves
