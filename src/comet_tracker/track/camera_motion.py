@@ -121,13 +121,14 @@ class CameraMotionEstimator:
         if not (math.isfinite(float(response)) and response >= self.phase_min_response and np.all(np.isfinite(shift))):
             return None
         m = np.array([[1.0, 0.0, float(shift[0]) / self._scale], [0.0, 1.0, float(shift[1]) / self._scale]])
-        self.last = MotionEstimate(m, 0, 0)
-        return self.last
+        return MotionEstimate(m, 0, 0)
 
     def estimate(self, image: np.ndarray, target_box: Optional[np.ndarray] = None) -> Optional[MotionEstimate]:
         """Motion from the previous frame to ``image``; ``target_box`` (xywh, previous frame) is masked.
 
-        Returns ``None`` (and still advances to ``image``) when the motion cannot be trusted.
+        When the flow cannot confirm a motion, the phase correlation's translation alone (if its
+        peak is sharp: ``phase_min_response``); ``None`` (still advancing to ``image``) when neither
+        can be trusted. ``last`` holds the same result.
         """
         cur = self._small_grey(image)
         prev, self._prev = self._prev, cur
@@ -145,17 +146,6 @@ class CameraMotionEstimator:
             x1, y1 = min(mask.shape[1], int(math.ceil(cx + hw))), min(mask.shape[0], int(math.ceil(cy + hh)))
             if x1 > x0 and y1 > y0:
                 mask[y0:y1, x0:x1] = 0
-        # a global shift first (phase correlation of the whole frames), so jumps larger than the
-        # flow's reach (fast yaw, dropped frames) start the flow near the answer
-        # (at half the working size: the guess only has to land within the flow's reach)
-        prev_half, cur_half = cv2.pyrDown(prev), cv2.pyrDown(cur)
-        if self._window is None or self._window.shape != prev_half.shape:
-            self._window = cv2.createHanningWindow((prev_half.shape[1], prev_half.shape[0]), cv2.CV_32F)
-        (dx, dy), response = cv2.phaseCorrelate(prev_half.astype(np.float32), cur_half.astype(np.float32), self._window)
-        shift = 2.0 * np.array([dx, dy], dtype=np.float32)
-        # when the flow cannot confirm a motion, a sharp phase-correlation peak alone still gives the
-        # translation (a fast pan that leaves few corners in view of both frames)
-        fallback = self._translation_only(shift, response)
         p0 = None
         if carried is not None:
             xi = np.clip(carried[:, 0].astype(np.int64), 0, mask.shape[1] - 1)
@@ -167,28 +157,43 @@ class CameraMotionEstimator:
             min_dist = max(4.0, 0.6 * math.sqrt(prev.size / max(self.max_corners, 1)))
             p0 = cv2.goodFeaturesToTrack(prev, self.max_corners, 0.01, min_dist, mask=mask, blockSize=5)
         if p0 is None or len(p0) < self.min_inliers:
-            self.last = None
             return None  # a frame without texture to follow: phase correlation means nothing there either
+        # a global shift first (phase correlation of the whole frames), so jumps larger than the
+        # flow's reach (fast yaw, dropped frames) start the flow near the answer
+        # (at half the working size: the guess only has to land within the flow's reach)
+        prev_half, cur_half = cv2.pyrDown(prev), cv2.pyrDown(cur)
+        if self._window is None or self._window.shape != prev_half.shape:
+            self._window = cv2.createHanningWindow((prev_half.shape[1], prev_half.shape[0]), cv2.CV_32F)
+        (dx, dy), response = cv2.phaseCorrelate(prev_half.astype(np.float32), cur_half.astype(np.float32), self._window)
+        shift = 2.0 * np.array([dx, dy], dtype=np.float32)
+        # when the flow cannot confirm a motion, a sharp phase-correlation peak alone still gives the
+        # translation (a fast pan that leaves few corners in view of both frames)
+        fallback = self._translation_only(shift, response)  # returned (and kept in ``last``) by fail()
+
+        def fail() -> Optional[MotionEstimate]:
+            self.last = fallback
+            return fallback
+
         lk = dict(winSize=(self.window, self.window), maxLevel=self.levels,
                   criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 10, 0.03))
         guess = (p0 + shift).astype(np.float32)
         p1, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, guess, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
         if p1 is None:
-            return fallback
+            return fail()
         ok = st.reshape(-1) == 1
         if self.backward_check:
             back, st_b, _ = cv2.calcOpticalFlowPyrLK(cur, prev, p1, None, **lk)
             ok &= (st_b.reshape(-1) == 1) & (np.linalg.norm((back - p0).reshape(-1, 2), axis=1) <= self.max_backward_error)
         a, b = p0.reshape(-1, 2)[ok], p1.reshape(-1, 2)[ok]
         if len(a) < self.min_inliers:
-            return fallback
+            return fail()
         m, inl = cv2.estimateAffinePartial2D(a, b, method=cv2.RANSAC, ransacReprojThreshold=self.ransac_threshold,
                                              maxIters=200, confidence=0.99)
         if m is None or inl is None:
-            return fallback
+            return fail()
         n_in = int(inl.sum())
         if n_in < self.min_inliers or n_in < self.min_inlier_ratio * len(a):
-            return fallback
+            return fail()
         m = m.astype(np.float64)
         scale = math.hypot(m[0, 0], m[1, 0])
         if not (1.0 / self.max_scale_change <= scale <= self.max_scale_change) or not np.all(np.isfinite(m)):
