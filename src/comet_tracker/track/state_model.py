@@ -14,7 +14,8 @@ each frame; no extra network pass), fitted on held-out videos with absent frames
 and out-of-view perturbations (``scripts/fit_state_model.py``; "on the target" = visible with IoU of
 at least 0.1, the definition ``eval`` scores the ``lost`` state against). The state follows:
 ``"lost"`` below ``state_lost_below``, ``"tracked"`` at or above ``state_tracked_above``,
-``"uncertain"`` between. Nothing else in the tracker reads it: boxes are the same with either model.
+``"uncertain"`` between. Only what is reported changes, so boxes are the same with either model,
+unless ``state_gates_learning`` or ``redetect_on_state`` (both off in the zoo) let it steer the tracker.
 
 The weights of a zoo model ship beside its head (``weights/<model>.state.json``); ``--set
 state_model=classifier`` gives ATOM's flag-based state and score back.
