@@ -123,6 +123,19 @@ class CameraMotionEstimator:
         m = np.array([[1.0, 0.0, float(shift[0]) / self._scale], [0.0, 1.0, float(shift[1]) / self._scale]])
         return MotionEstimate(m, 0, 0)
 
+    def _corner_mask(self, shape: tuple[int, ...], target_box: Optional[np.ndarray]) -> np.ndarray:
+        """255 where corners may be taken: everywhere but the target's box (working pixels) grown by ``target_margin``."""
+        mask = np.full(shape, 255, dtype=np.uint8)
+        if target_box is not None and np.all(np.isfinite(target_box)):
+            x, y, w, h = (float(v) * self._scale for v in target_box)
+            cx, cy = x + w / 2, y + h / 2
+            hw, hh = max(w, 4.0) * self.target_margin / 2, max(h, 4.0) * self.target_margin / 2
+            x0, y0 = max(0, int(cx - hw)), max(0, int(cy - hh))
+            x1, y1 = min(mask.shape[1], int(math.ceil(cx + hw))), min(mask.shape[0], int(math.ceil(cy + hh)))
+            if x1 > x0 and y1 > y0:
+                mask[y0:y1, x0:x1] = 0
+        return mask
+
     def estimate(self, image: np.ndarray, target_box: Optional[np.ndarray] = None) -> Optional[MotionEstimate]:
         """Motion from the previous frame to ``image``; ``target_box`` (xywh, previous frame) is masked.
 
@@ -137,15 +150,7 @@ class CameraMotionEstimator:
         if prev is None or prev.shape != cur.shape:
             return None
         s = self._scale
-        mask = np.full(prev.shape, 255, dtype=np.uint8)
-        if target_box is not None and np.all(np.isfinite(target_box)):
-            x, y, w, h = (float(v) * s for v in target_box)
-            cx, cy = x + w / 2, y + h / 2
-            hw, hh = max(w, 4.0) * self.target_margin / 2, max(h, 4.0) * self.target_margin / 2
-            x0, y0 = max(0, int(cx - hw)), max(0, int(cy - hh))
-            x1, y1 = min(mask.shape[1], int(math.ceil(cx + hw))), min(mask.shape[0], int(math.ceil(cy + hh)))
-            if x1 > x0 and y1 > y0:
-                mask[y0:y1, x0:x1] = 0
+        mask = self._corner_mask(prev.shape, target_box)
         p0 = None
         if carried is not None:
             xi = np.clip(carried[:, 0].astype(np.int64), 0, mask.shape[1] - 1)
