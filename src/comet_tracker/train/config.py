@@ -31,6 +31,7 @@ __all__ = [
     "CheckpointConfig",
     "LoggingConfig",
     "RuntimeConfig",
+    "FeaturePoolConfig",
     "TrainConfig",
     "load_train_config",
     "dump_train_toml",
@@ -289,6 +290,35 @@ class RuntimeConfig:
 
 
 @dataclass(frozen=True)
+class FeaturePoolConfig:
+    """Train on a fixed pool of pairs whose frozen-backbone features are computed once (``pairs`` 0: off).
+
+    The backbone is frozen, so features of a crop never change; on a CPU they are most of a training
+    step's cost. With ``pairs = P`` the trainer draws training samples 0..P-1 of epoch 0 once (crops,
+    augmentation and all), stores their backbone features and boxes in memory-mapped files under
+    ``path`` (default ``OUT/feature_pool``), and then trains the head on those rows only: each pass
+    over the pool visits every row once in a fresh order, and with ``resample_proposals`` every visit
+    draws new reference and test proposals around the stored boxes (Algorithm 1, the same settings),
+    so a row seen twice still has new boxes to score. The crops and augmentation of a row stay fixed:
+    that is the price of the speed. ``validation`` pools the validation pairs too; they are fixed
+    anyway (no augmentation, one epoch), so the validation loss is the same as without the pool, to
+    ``dtype`` rounding. Building is resumable row by row; a pool whose inputs differ from the config's
+    (data, processing, backbone, seed) is refused, so one pool can serve several runs of one recipe
+    (e.g. the A1-A5 variants) by pointing ``path`` at it.
+    """
+
+    pairs: int = 0
+    dtype: Literal["float16", "float32"] = "float16"
+    resample_proposals: bool = True
+    validation: bool = True
+    path: str = ""
+
+    def __post_init__(self) -> None:
+        if self.pairs < 0:
+            raise ConfigError(f"feature_pool.pairs: expected an integer >= 0, got {self.pairs!r}")
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     """The whole training run. Defaults are the paper's recipe."""
 
@@ -303,6 +333,7 @@ class TrainConfig:
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    feature_pool: FeaturePoolConfig = field(default_factory=FeaturePoolConfig)
 
     def __post_init__(self) -> None:
         if self.seed < 0:

@@ -31,7 +31,7 @@ from ..geometry import center_location_error, crop_transform, generate_proposals
 from .config import ProcessingConfig
 from .sampler import PairSampler, sample_rng
 
-__all__ = ["PairProcessor", "PairDataset", "jitter_box", "flip_boxes_horizontal", "to_image_tensor", "SAMPLE_KEYS"]
+__all__ = ["PairProcessor", "PairDataset", "draw_proposals", "jitter_box", "flip_boxes_horizontal", "to_image_tensor", "SAMPLE_KEYS"]
 
 log = logging.getLogger("comet_tracker.train")
 
@@ -71,6 +71,29 @@ def to_image_tensor(crop: np.ndarray, brightness: float = 1.0) -> torch.Tensor:
 
 def _grayscale(crop: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(cv2.cvtColor(crop, cv2.COLOR_RGB2GRAY), cv2.COLOR_GRAY2RGB)
+
+
+def draw_proposals(
+    c: ProcessingConfig, ref_gt: np.ndarray, test_gt: np.ndarray, num_reference_proposals: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Steps 3-4 of one sample: Algorithm 1 around both crops' boxes, and the test targets.
+
+    Returns ``(ref_boxes, proposals, iou_target, cle_target)``: the R reference boxes ``[G_t, P_t...]``
+    (T2, ``reference_max_iter``), the N test proposals (T1, ``test_max_iter``), their ``2*IoU - 1``
+    and their clamped normalised centre errors. The reference proposals are drawn first. The
+    feature pool (``feature_pool.py``) calls this to give a stored pair new proposals.
+    """
+    ref_props, _ = generate_proposals(
+        ref_gt, num_reference_proposals, c.T2, c.reference_max_iter, rng,
+        sigma_factors=c.sigma_factors, on_exhaust=c.on_exhaust, integer_rounding=c.integer_rounding,
+    )  # fmt: skip
+    ref_boxes = np.concatenate([ref_gt[None], ref_props], axis=0)
+    proposals, ious = generate_proposals(
+        test_gt, c.num_test_proposals, c.T1, c.test_max_iter, rng,
+        sigma_factors=c.sigma_factors, on_exhaust=c.on_exhaust, integer_rounding=c.integer_rounding,
+    )  # fmt: skip
+    cle_target = center_location_error(test_gt[None], proposals, clamp=c.cle_clamp)
+    return ref_boxes, proposals, 2.0 * ious - 1.0, np.asarray(cle_target, dtype=np.float64)
 
 
 class PairProcessor:
@@ -132,17 +155,7 @@ class PairProcessor:
         )
         test_crop, test_gt = self._crop(test_image, test_box, c.center_jitter_factor, c.scale_jitter_factor, rng)
 
-        ref_props, _ = generate_proposals(
-            ref_gt, self.num_reference_proposals, c.T2, c.reference_max_iter, rng,
-            sigma_factors=c.sigma_factors, on_exhaust=c.on_exhaust, integer_rounding=c.integer_rounding,
-        )  # fmt: skip
-        ref_boxes = np.concatenate([ref_gt[None], ref_props], axis=0)
-        proposals, ious = generate_proposals(
-            test_gt, c.num_test_proposals, c.T1, c.test_max_iter, rng,
-            sigma_factors=c.sigma_factors, on_exhaust=c.on_exhaust, integer_rounding=c.integer_rounding,
-        )  # fmt: skip
-        iou_target = 2.0 * ious - 1.0
-        cle_target = center_location_error(test_gt[None], proposals, clamp=c.cle_clamp)
+        ref_boxes, proposals, iou_target, cle_target = draw_proposals(c, ref_gt, test_gt, self.num_reference_proposals, rng)
 
         flip = rng.random() < c.reference_flip_probability
         if self.force_flip is not None:

@@ -32,8 +32,6 @@ and ``summary.json``.
 from __future__ import annotations
 
 import argparse
-import csv
-import datetime as _dt
 import hashlib
 import json
 import logging
@@ -45,15 +43,14 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Optional
+from typing import Any, Callable, Mapping, Optional
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
 from ..config import ConfigError, save_json, to_dict
-from ..devices import default_device, resolve_device
-from ..files import atomic_open, check_output_dir
+from ..files import check_output_dir
 from .checkpointing import (
     HEAD_FILE,
     checkpoint_name,
@@ -72,7 +69,10 @@ from .config import (
     parse_overrides,
     resolve_root,
 )
+from .feature_pool import PoolCollate, PoolDataset, ensure_pool
+from .distributed import DistEnv, all_reduce_sum, dist_env, init_process_group, training_device
 from .processing import PairDataset, PairProcessor
+from .run_log import CsvLog, tensorboard_writer
 from .sampler import TRAIN_STREAM, VALIDATION_STREAM, PairSampler, RankBatchSampler, split_holdout
 
 __all__ = ["cli_main", "train", "TrainResult", "TrainingInterrupted", "build_pair_sampler", "FeatureCollate"]
@@ -124,79 +124,7 @@ class _StopRequest:
 
 # Config sections that may change when a run is resumed: they change how, not what, is computed
 # (bitwise equality with an uninterrupted run also needs the same thread count and runtime.channels_last).
-_RESUMABLE_CHANGES = ("runtime", "logging", "checkpoint", "schedule.epochs")
-
-
-# --------------------------------------------------------------------------------------------------
-# distributed setup
-# --------------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class DistEnv:
-    """Where this process sits in a torchrun job (or a single process)."""
-
-    rank: int = 0
-    world_size: int = 1
-    local_rank: int = 0
-    local_world_size: int = 1
-
-    @property
-    def distributed(self) -> bool:
-        return self.world_size > 1
-
-    @property
-    def is_main(self) -> bool:
-        return self.rank == 0
-
-
-def _env_int(name: str, default: int) -> int:
-    value = os.environ.get(name)
-    try:
-        return int(value) if value not in (None, "") else default
-    except ValueError:
-        raise ValueError(f"environment variable {name}: expected an integer, got {value!r}") from None
-
-
-def dist_env() -> DistEnv:
-    """Rank and world size from torchrun's environment variables (single process when absent)."""
-    world = _env_int("WORLD_SIZE", 1)
-    return DistEnv(
-        rank=_env_int("RANK", 0),
-        world_size=world,
-        local_rank=_env_int("LOCAL_RANK", 0),
-        local_world_size=_env_int("LOCAL_WORLD_SIZE", world),
-    )
-
-
-def training_device(requested: Optional[str], env: DistEnv) -> torch.device:
-    """``--device`` or the default (CUDA when available), checked; under DDP each rank takes its local GPU."""
-    device = resolve_device(requested or default_device(), "--device")
-    if device.type == "cuda":
-        if env.distributed and device.index is None:
-            device = torch.device("cuda", env.local_rank)
-        torch.cuda.set_device(device)
-    return device
-
-
-def _init_process_group(env: DistEnv, device: torch.device) -> None:
-    import torch.distributed as dist
-
-    if not env.distributed or dist.is_initialized():
-        return
-    backend = "nccl" if device.type == "cuda" else "gloo"
-    kwargs: dict[str, Any] = {"backend": backend, "timeout": _dt.timedelta(minutes=30)}
-    if device.type == "cuda":
-        kwargs["device_id"] = device
-    dist.init_process_group(**kwargs)
-
-
-def _all_reduce_sum(values: list[float], env: DistEnv, device: torch.device) -> list[float]:
-    if not env.distributed:
-        return values
-    import torch.distributed as dist
-
-    t = torch.tensor(values, dtype=torch.float64, device=device)
-    dist.all_reduce(t)
-    return t.tolist()
+_RESUMABLE_CHANGES = ("runtime", "logging", "checkpoint", "schedule.epochs", "feature_pool.path")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -367,58 +295,6 @@ def _worker_init(worker_id: int) -> None:
 
 
 # --------------------------------------------------------------------------------------------------
-# logging
-# --------------------------------------------------------------------------------------------------
-class CsvLog:
-    """Append-only CSV of training and validation rows; on resume, rows after the checkpoint are dropped."""
-
-    FIXED = ("phase", "epoch", "step", "lr", "pairs", "pairs_per_s", "skipped_frames", "loss")
-
-    def __init__(self, path: Path, parts: Iterable[str]) -> None:
-        self.path = path
-        self.columns = list(self.FIXED) + [f"loss_{p}" for p in parts]
-
-    def truncate_after(self, step: int) -> None:
-        if not self.path.is_file():
-            return
-        with self.path.open(newline="") as fh:
-            rows = list(csv.DictReader(fh))
-        keep = [r for r in rows if r.get("step") not in (None, "") and int(r["step"]) <= step]
-        # A validation row at the checkpoint's own step was logged after the checkpoint was taken
-        # only if the run died in between; keeping it is harmless, so ties stay.
-        with atomic_open(self.path, "w") as fh:
-            w = csv.DictWriter(fh, fieldnames=self.columns, extrasaction="ignore")
-            w.writeheader()
-            w.writerows(keep)
-
-    def write(self, row: Mapping[str, Any]) -> None:
-        new = not self.path.is_file()
-        with self.path.open("a", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=self.columns, extrasaction="ignore")
-            if new:
-                w.writeheader()
-            w.writerow({k: _fmt(v) for k, v in row.items()})
-
-
-def _fmt(v: Any) -> Any:
-    if isinstance(v, float):
-        return f"{v:.6g}"
-    return v
-
-
-def _tensorboard(run_dir: Path, enabled: bool, start_step: int):
-    if not enabled:
-        return None
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except Exception:  # tensorboard not installed
-        log.info("tensorboard is not installed; logging to train_log.csv only (pip install tensorboard)")
-        return None
-    # purge_step hides the events a killed run wrote after its last checkpoint.
-    return SummaryWriter(str(run_dir / "tensorboard"), purge_step=start_step if start_step > 0 else None)
-
-
-# --------------------------------------------------------------------------------------------------
 # the run
 # --------------------------------------------------------------------------------------------------
 @dataclass
@@ -532,7 +408,7 @@ class _Run:
     def __init__(self, cfg: TrainConfig, output: Path, roots: Mapping[str, Path], resume: bool, device: Optional[str]) -> None:
         self.env = dist_env()
         self.device = training_device(device, self.env)
-        _init_process_group(self.env, self.device)
+        init_process_group(self.env, self.device)
         self.cfg = cfg
         self.out = Path(output)
         self._set_threads()
@@ -582,7 +458,7 @@ class _Run:
         n = rt.num_threads
         if n == 0 and "OMP_NUM_THREADS" not in os.environ:
             cores = max(1, (os.cpu_count() or 1) // max(1, self.env.local_world_size))
-            if self.device.type == "cpu" and rt.backbone_in_workers:
+            if self.device.type == "cpu" and rt.backbone_in_workers and self.cfg.feature_pool.pairs == 0:
                 # The workers (one thread each) carry the backbone; leave them their cores.
                 cores -= rt.num_workers
             n = max(1, cores)
@@ -649,12 +525,12 @@ class _Run:
 
             cv2.setNumThreads(1)
 
-        def loader(dataset: PairDataset, batches: RankBatchSampler) -> torch.utils.data.DataLoader:
+        def loader(dataset: PairDataset, batches: Any, persistent: bool = True) -> torch.utils.data.DataLoader:
             kwargs: dict[str, Any] = {}
             if rt.num_workers > 0:
                 kwargs.update(
                     num_workers=rt.num_workers,
-                    persistent_workers=True,
+                    persistent_workers=persistent,
                     prefetch_factor=rt.prefetch_factor,
                     worker_init_fn=_worker_init,
                 )
@@ -670,7 +546,8 @@ class _Run:
         train_proc = PairProcessor(cfg.processing, num_reference_proposals=self.n_ref)
         train_ds = PairDataset(self.data.train, train_proc, cfg.seed, TRAIN_STREAM, cfg.data.max_decode_retries)
         self.train_batches = RankBatchSampler(cfg.schedule.batch_size, self.iterations, env.rank, env.world_size)
-        self.train_loader = loader(train_ds, self.train_batches)
+        pool = cfg.feature_pool.pairs > 0
+        self.train_loader = self._pool_loader("train", train_ds, loader) if pool else loader(train_ds, self.train_batches)
         self.val_loader = None
         if self.data.validation is not None and cfg.validation.samples > 0:
             vb = cfg.validation.batch_size
@@ -679,7 +556,44 @@ class _Run:
             val_proc = PairProcessor(cfg.processing, num_reference_proposals=self.n_ref, augment=False)
             val_ds = PairDataset(self.data.validation, val_proc, cfg.seed, VALIDATION_STREAM, cfg.data.max_decode_retries, fixed_epoch=0)
             self.val_batches = RankBatchSampler(vb, max(1, cfg.validation.samples // vb), env.rank, env.world_size)
-            self.val_loader = loader(val_ds, self.val_batches)
+            if pool and cfg.feature_pool.validation:
+                self.val_loader = self._pool_loader("validation", val_ds, loader)
+            else:
+                self.val_loader = loader(val_ds, self.val_batches)
+
+    def _pool_key(self, kind: str) -> dict[str, Any]:
+        """What the rows of a feature pool depend on: a pool built from anything else is refused."""
+        cfg = self.cfg
+        resolved = self._resolved_config()
+        key = {"kind": kind, "seed": cfg.seed, "backbone": cfg.model.backbone, "reference_boxes": 1 + self.n_ref,
+               "processing": to_dict(cfg.processing), "data": to_dict(resolved.data)}  # fmt: skip
+        if kind == "validation":
+            key["validation"] = to_dict(resolved.validation.datasets)
+        return json.loads(json.dumps(key))
+
+    def _pool_loader(self, kind: str, dataset: PairDataset, loader: Callable[..., Any]) -> torch.utils.data.DataLoader:
+        """Build (or reuse) the ``kind`` feature pool from ``dataset``'s samples, and a loader over it."""
+        cfg, fp = self.cfg, self.cfg.feature_pool
+        train = kind == "train"
+        rows = fp.pairs if train else self.val_batches.iterations * self.val_batches.global_batch_size
+        folder = (Path(fp.path).expanduser() if fp.path else self.out / "feature_pool") / kind
+        if self.env.is_main:
+            folder.parent.mkdir(parents=True, exist_ok=True)
+        batch = cfg.schedule.batch_size if train else cfg.validation.batch_size
+
+        def build_loader(batches: list[list[tuple[int, int]]]) -> Any:
+            if self.main_features is None:
+                return loader(dataset, batches, persistent=False)
+            return ({**b, **dict(zip(("ref_feats", "test_feats"), self._features(b)))} for b in loader(dataset, batches, persistent=False))
+
+        pool = ensure_pool(folder, self._pool_key(kind), rows, fp.dtype, batch, build_loader, self.env, label=f"feature pool ({kind})")
+        if self.env.is_main:
+            log.info("feature pool (%s): %d rows, %.2f GB, built in %.0f s", kind, pool.rows, pool.nbytes() / 1e9, pool.manifest["build_seconds"])
+        spe = cfg.schedule.samples_per_epoch if train else 0
+        proc = cfg.processing if train and fp.resample_proposals else None
+        ds = PoolDataset(folder, cfg.seed, spe, proc, self.n_ref)
+        return torch.utils.data.DataLoader(ds, batch_sampler=self.train_batches if train else self.val_batches,
+                                           collate_fn=PoolCollate(self.channels_last))  # fmt: skip
 
     # ------------------------------------------------------------------ checkpoints
     def _state(self, epoch_end: bool) -> dict[str, Any]:
@@ -803,7 +717,7 @@ class _Run:
                 self.skipped_frames += int(batch["skipped_frames"].sum())
         self.net.train()
         keys = sorted(sums)
-        reduced = _all_reduce_sum([sums[k] for k in keys] + [count], self.env, self.device)
+        reduced = all_reduce_sum([sums[k] for k in keys] + [count], self.env, self.device)
         total_count = reduced[-1]
         self._val_pairs = int(total_count)
         return {k: v / max(total_count, 1.0) for k, v in zip(keys, reduced[:-1])}
@@ -867,7 +781,7 @@ class _Run:
         if self.env.is_main:
             save_json(self._resolved_config(), self.out / "config.json")
             (self.out / "config.toml").write_text(dump_train_toml(self._resolved_config()))
-            self.tb = _tensorboard(self.out, cfg.logging.tensorboard, self.start_step)
+            self.tb = tensorboard_writer(self.out, cfg.logging.tensorboard, self.start_step)
             self._log_setup()
         self.net.train()
 
@@ -930,7 +844,7 @@ class _Run:
     def _flush_window(self, window: dict[str, Any], parts_sum: dict[str, float], bar) -> None:
         keys = sorted(parts_sum)
         local = [window["loss"], float(window["n"]), float(window["pairs"]), float(window["skipped"])] + [parts_sum[k] for k in keys]
-        red = _all_reduce_sum(local, self.env, self.device)
+        red = all_reduce_sum(local, self.env, self.device)
         n_rank_steps = max(red[1], 1.0)  # steps summed over ranks
         elapsed = max(time.perf_counter() - window["t"], 1e-9)
         pairs = int(red[2])
