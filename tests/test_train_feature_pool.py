@@ -171,3 +171,19 @@ def test_pool_config_is_checked():
     with pytest.raises(ConfigError, match="dtype"):
         _cfg(("feature_pool.dtype", "int8"))
 
+
+
+def test_a_run_of_a_version_without_the_pool_section_still_resumes(tmp_path):
+    import json
+
+    out = tmp_path / "old"
+    cfg = _cfg(("schedule.epochs", 1), ("schedule.samples_per_epoch", 4), ("validation.samples", 0))
+    train(cfg, out)
+    saved = json.loads((out / "config.json").read_text())
+    del saved["feature_pool"]  # written by a version that had no [feature_pool]
+    (out / "config.json").write_text(json.dumps(saved))
+    train(load_train_config(SMOKE, BASE + [("schedule.epochs", 2), ("schedule.samples_per_epoch", 4), ("validation.samples", 0)]), out, resume=True)
+    assert [r["step"] for r in _rows(out) if r["phase"] == "train"][-1] == "2"
+    with pytest.raises(ValueError, match="feature_pool"):  # a real change of the pool is still refused
+        train(load_train_config(SMOKE, BASE + [("schedule.epochs", 3), ("schedule.samples_per_epoch", 4), ("validation.samples", 0),
+                                               ("feature_pool.pairs", 4)]), out, resume=True)

@@ -474,7 +474,8 @@ class _Run:
             )
         saved = self.out / "config.json"
         if resume and saved.is_file():
-            old = json.loads(saved.read_text())
+            # A section the run's version did not have yet (e.g. feature_pool) had its default then.
+            old = {**to_dict(TrainConfig()), **json.loads(saved.read_text())}
             diff = _config_diff(old, to_dict(self.cfg))
             if diff:
                 raise ValueError(
