@@ -47,7 +47,7 @@ def main(argv: list[str]) -> int:
     args = ap.parse_args(argv)
     variants = [parse_variant(v) for v in args.variants]
     with tempfile.TemporaryDirectory() as tmp:
-        sources = folder_sources(args.real, args.frames) if args.real else synthetic_sources(Path(tmp), args.frames)
+        sources = folder_sources(args.real, args.frames, "--real") if args.real else synthetic_sources(Path(tmp), args.frames)
         data = [([read_image(p) for p in s.paths], s.init_box) for s in sources]
         loaded = [load_bench_tracker(args.model, "cpu", Path(tmp), **v) for v in variants]
         trackers, note = [t for t, _, _ in loaded], loaded[0][1]

@@ -369,8 +369,10 @@ def test_resolve_tracker_names():
     name, spec = resolve_tracker("runs/exp1/checkpoint_0040.safetensors")
     assert name == "checkpoint_0040" and spec.kind == "comet" and not spec.deterministic
     assert resolve_tracker("comet", model="runs/x.safetensors")[1].name == "runs/x.safetensors"
-    with pytest.raises(ValueError, match="--model applies"):
+    with pytest.raises(ValueError, match="^model applies"):  # a Python caller passed model=
         resolve_tracker("kcf", model="comet-r50")
+    with pytest.raises(ValueError, match="^--model applies"):  # the CLI names its flag
+        resolve_tracker("kcf", model="comet-r50", labels={"model": "--model"})
     with pytest.raises(ValueError):
         evaluate([], create_peer, "x", tracker_name="x", runs=0)
 

@@ -1,7 +1,6 @@
 """The COMET two-stream network, its variants and the ATOM baseline (models/comet_net.py, msaf.py, bam.py)."""
 from __future__ import annotations
 
-import argparse
 import copy
 import io
 import math
@@ -422,10 +421,10 @@ def test_bad_inputs_name_the_argument(lite_comet: CometNet) -> None:
 
 
 def test_models_subcommand_lists_every_variant_and_backbone() -> None:
-    from comet_tracker.models.summary import cli_main
+    from comet_tracker.models.summary import print_summary
 
     buf = io.StringIO()
-    assert cli_main(argparse.Namespace(no_weights=True), stream=buf) == 0
+    print_summary(load_weights=False, stream=buf)
     text = buf.getvalue()
     for variant in VARIANTS:
         assert f" {variant} " in text

@@ -15,7 +15,6 @@ and prints a short table. Nothing is downloaded; the clip is a pure function of 
 """
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
@@ -24,7 +23,7 @@ from typing import Any, Optional
 import cv2
 import numpy as np
 
-__all__ = ["DEMO_FRAMES", "demo_sequence", "run_demo", "cli_main"]
+__all__ = ["DEMO_FRAMES", "demo_sequence", "run_demo"]
 
 DEMO_FRAMES = 150
 DEMO_SEED = 2  # a car among look-alikes on a road in a real aerial photo
@@ -116,8 +115,11 @@ def _scores(name: str, pred: np.ndarray, seq: Any, times: np.ndarray) -> tuple[d
 
 
 def run_demo(output: str | Path = "demo", frames: Optional[int] = None, seed: Optional[int] = None, device: str = "cpu",
-             model: str = "comet-lite0", quiet: bool = False) -> dict[str, Any]:
-    """Generate the clip, track it with ``model`` and CSRT, write the outputs; returns metrics.json's content."""
+             model: str = "comet-lite0", quiet: bool = False, labels: Optional[dict[str, str]] = None) -> dict[str, Any]:
+    """Generate the clip, track it with ``model`` and CSRT, write the outputs; returns metrics.json's content.
+
+    ``labels`` names ``frames`` in messages (the CLI: ``--frames``).
+    """
     from . import load_tracker
     from .data.video import VideoWriter
     from .eval.peers import create_peer
@@ -130,7 +132,7 @@ def run_demo(output: str | Path = "demo", frames: Optional[int] = None, seed: Op
     out.mkdir(parents=True, exist_ok=True)
     n = int(frames or DEMO_FRAMES)
     if n < 2:
-        raise ValueError(f"--frames: expected at least 2, got {n}")
+        raise ValueError(f"{(labels or {}).get('frames', 'frames')}: expected at least 2, got {n}")
     say = (lambda *a: None) if quiet else print
     say(f"demo: generating a {DEMO_SIZE[0]}x{DEMO_SIZE[1]} small-object aerial clip ({n} frames, seed {seed}) ...")
     seq = demo_sequence(seed, n)
@@ -196,12 +198,3 @@ def run_demo(output: str | Path = "demo", frames: Optional[int] = None, seed: Op
         say(f"{name:<14} {o['auc']:6.3f} {o['precision']:6.3f} {o['success_rate']:6.3f} {o['fps']:6.1f}")
     say(f"\nwrote {out}/comet.mp4, boxes.txt, metrics.json, success.png, precision.png, preview.jpg")
     return metrics
-
-
-def cli_main(args: argparse.Namespace) -> int:
-    """``comet-tracker demo [--output DIR] [--frames N] [--seed S] [--model NAME|PATH] [--device D]``."""
-    from .files import check_output_dir
-
-    check_output_dir(args.output)
-    run_demo(args.output, frames=args.frames, seed=args.seed, device=args.device, model=args.model)
-    return 0

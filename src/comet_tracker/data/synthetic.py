@@ -41,7 +41,6 @@ and ``ROOT/<seq>/frame_attributes.json``, readable by the ``folder`` dataset.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
@@ -78,7 +77,7 @@ __all__ = [
     "make_sequence",
     "load",
     "write_folder_dataset",
-    "cli_main",
+    "run_synth",
     "sequence_seed",
 ]
 
@@ -1665,14 +1664,31 @@ def write_folder_dataset(
     return written
 
 
-def cli_main(args: argparse.Namespace) -> int:
-    """``comet-tracker synth --output DIR --sequences N [--frames F] [--seed S] [--config TOML]``."""
-    cfg = load_config(SynthConfig, args.config) if getattr(args, "config", None) else SynthConfig()
-    if args.sequences < 1:
-        raise ValueError(f"--sequences: expected at least 1, got {args.sequences}")
-    if args.frames is not None and args.frames < 1:
-        raise ValueError(f"--frames: expected at least 1, got {args.frames}")
-    dirs = write_folder_dataset(args.output, args.sequences, args.seed, args.frames, cfg, progress=True)
-    n = args.frames or cfg.frames
-    print(f"wrote {len(dirs)} sequences x {n} frames ({cfg.width}x{cfg.height}) to {args.output}")
-    return 0
+def run_synth(
+    output: str | Path,
+    sequences: int = 10,
+    frames: Optional[int] = None,
+    seed: int = 0,
+    config: Optional[SynthConfig | str | Path] = None,
+    labels: Optional[dict[str, str]] = None,
+) -> list[Path]:
+    """``comet-tracker synth``: write ``sequences`` generated sequences into ``output`` (the ``folder``
+    layout, :func:`write_folder_dataset`, with a progress bar) and print what was written.
+
+    ``config``: a :class:`SynthConfig` or a TOML file of its fields (default: ``SynthConfig()``);
+    ``frames`` overrides its ``frames``. ``labels`` names the arguments in messages (the CLI: its flags).
+    Returns the sequence folders.
+    """
+    name_of = dict(labels or {})
+    if isinstance(config, SynthConfig):
+        cfg = config
+    else:
+        cfg = load_config(SynthConfig, config) if config else SynthConfig()
+    if sequences < 1:
+        raise ValueError(f"{name_of.get('sequences', 'sequences')}: expected at least 1, got {sequences}")
+    if frames is not None and frames < 1:
+        raise ValueError(f"{name_of.get('frames', 'frames')}: expected at least 1, got {frames}")
+    dirs = write_folder_dataset(output, sequences, seed, frames, cfg, progress=True)
+    n = frames or cfg.frames
+    print(f"wrote {len(dirs)} sequences x {n} frames ({cfg.width}x{cfg.height}) to {output}")
+    return dirs

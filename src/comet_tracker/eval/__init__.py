@@ -3,7 +3,9 @@
 * ``metrics``: precision / normalised precision / success curves, AUC, absent-frame conventions;
 * ``results``: result-file layouts (writing atomically, reading OTB / pytracking / got10k files);
 * ``peers``: ``csrt``, ``kcf``, ``nano``, ``vit`` behind the ``initialize`` / ``track`` protocol;
-* ``runner``: ``comet-tracker eval``; ``report``: ``comet-tracker report``; ``plots``: PNG figures.
+* ``runner``: :class:`~comet_tracker.eval.runner.Experiment`, what ``comet-tracker eval`` runs, on the
+  engine in ``execution`` (:func:`evaluate`); ``report``: ``comet-tracker report`` (:func:`run_report`);
+  ``plots``: PNG figures.
 
 Submodules are imported on first use, so ``import comet_tracker.eval`` stays cheap.
 """
@@ -12,20 +14,23 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-__all__ = ["metrics", "results", "peers", "runner", "report", "plots", "sequence_curves", "mean_curves",
-           "create_peer", "evaluate", "build_report"]
+__all__ = ["metrics", "results", "peers", "execution", "runner", "report", "plots", "sequence_curves", "mean_curves",
+           "create_peer", "evaluate", "Experiment", "ExperimentResult", "build_report", "run_report"]
 
 _LAZY = {
     "sequence_curves": "metrics",
     "mean_curves": "metrics",
     "create_peer": "peers",
-    "evaluate": "runner",
+    "evaluate": "execution",
+    "Experiment": "runner",
+    "ExperimentResult": "runner",
     "build_report": "report",
+    "run_report": "report",
 }
 
 
 def __getattr__(name: str) -> Any:
-    if name in ("metrics", "results", "peers", "runner", "report", "plots"):
+    if name in ("metrics", "results", "peers", "execution", "runner", "report", "plots"):
         return importlib.import_module(f"{__name__}.{name}")
     if name in _LAZY:
         return getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)

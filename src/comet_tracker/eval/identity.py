@@ -65,7 +65,8 @@ def identity_mismatch(folder: str | Path, digests: Mapping[str, str], settings: 
 
 def check_identity(folder: str | Path, digests: Mapping[str, str], settings: Optional[Mapping[str, Any]],
                    root: str | Path, flag: str) -> None:
-    """Raise ``ValueError`` when ``identity_mismatch`` finds any sequence (message names ``flag``)."""
+    """Raise ``ValueError`` when ``identity_mismatch`` finds any sequence (message names the root ``flag``,
+    e.g. ``--root`` from the CLI or ``root`` from Python)."""
     bad = identity_mismatch(folder, digests, settings, root)
     if not bad:
         return
@@ -75,6 +76,6 @@ def check_identity(folder: str | Path, digests: Mapping[str, str], settings: Opt
         f"{flag}: the results in {folder} of {len(bad)} sequence(s) ({shown}) were made on other data "
         f"than {root} has (ground truth or frames differ"
         + (f"; they were made on {made_on}" if made_on else "")
-        + "). Scoring them against this root would report wrong numbers: point --root at the data they "
+        + f"). Scoring them against this root would report wrong numbers: point {flag} at the data they "
         "were made on, or use another results folder"
     )

@@ -39,7 +39,6 @@ that were looked for.
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import io
 import json
@@ -103,7 +102,8 @@ __all__ = [
     "size_curves",
     "discover_trackers",
     "build_report",
-    "cli_main",
+    "run_report",
+    "load_sequences",
 ]
 
 # Column order of the COMET paper's Table 3 (UAVDT, precision) and Table 4 (VisDrone-2019, AUC).
@@ -651,19 +651,22 @@ def build_report(
     output: Optional[str | Path] = None,
     absent: str = "exclude",
     root: Optional[str | Path] = None,
+    labels: Optional[Mapping[str, str]] = None,
 ) -> dict[str, Any]:
     """Score every tracker, write metrics, tables and plots; returns ``{"scores", "files", "tables"}``.
 
     A tracker folder whose ``settings.json`` (written by ``eval``) records other data for any of
     ``sequences`` is refused with a ``ValueError`` (``eval/identity.py``) before anything is written.
+    ``labels`` names ``results`` and ``root`` in messages (the CLI: ``--results``, ``--root``).
     """
+    name_of = dict(labels or {})
     res = Path(results)
     if not res.is_dir():
-        raise FileNotFoundError(f"--results: folder not found: {res}")
+        raise FileNotFoundError(f"{name_of.get('results', 'results')}: folder not found: {res}")
     out = Path(output) if output is not None else res
     names = list(trackers) if trackers else discover_trackers(res)
     if not names:
-        raise FileNotFoundError(f"--results {res}: no tracker folders with result files (<tracker>/<sequence>.txt)")
+        raise FileNotFoundError(f"{name_of.get('results', 'results')} {res}: no tracker folders with result files (<tracker>/<sequence>.txt)")
     per_tracker: dict[str, list[Sequence]] = {}
     for n in names:
         if not (res / n).is_dir():
@@ -671,7 +674,7 @@ def build_report(
         settings = read_settings(res / n)
         per_tracker[n] = sequences_for_results(res / n, sequences, settings)
         check_identity(res / n, sequence_digests(per_tracker[n]), settings,
-                       root if root is not None else "this dataset", "--root")
+                       root if root is not None else "this dataset", name_of.get("root", "root"))
     scores = [score_tracker(res / n, per_tracker[n], tracker=n, dataset=dataset, absent=absent) for n in names]
     written: list[Path] = []
     for s in scores:
@@ -722,32 +725,23 @@ def _robustness_table(rows: list[list[str]]) -> str:
                       "AUC change"], rows)
 
 
-def dataset_options(items: Optional[Seq[str]]) -> dict[str, Any]:
-    """``--dataset-option KEY=VALUE`` items (TOML values) as reader keyword options."""
-    from ..config import parse_overrides
-
-    out: dict[str, Any] = {}
-    for key, value in parse_overrides(list(items or [])):
-        if "." in key:
-            raise ValueError(f"--dataset-option {key}: expected a plain option name")
-        out[key] = value
-    return out
-
-
 def load_sequences(
     dataset: str, root: Path, names: Optional[Seq[str]], options: Optional[Mapping[str, Any]] = None,
-    broken: Optional[list[BrokenSequence]] = None,
+    broken: Optional[list[BrokenSequence]] = None, labels: Optional[Mapping[str, str]] = None,
 ) -> list[Sequence]:
-    """The sequences ``eval`` and ``report`` score: ``load_dataset`` plus errors that name the flag.
+    """The sequences ``eval`` and ``report`` score: ``load_dataset`` plus errors that name the argument.
 
     With a ``broken`` list, sequences that cannot be read (empty or malformed ground truth, no
     frames) are appended to it and left out instead of failing the whole dataset; when none at all
-    can be read that is still an error, listing why.
+    can be read that is still an error, listing why. ``labels`` names ``root``, ``sequences`` and
+    ``dataset_options`` in messages (the CLI: ``--root``, ``--sequences``, ``--dataset-option``).
     """
     from ..data import collect_broken, load_dataset
 
+    name_of = dict(labels or {})
+    root_name = name_of.get("root", "root")
     if not Path(root).is_dir():
-        raise FileNotFoundError(f"--root: dataset root not found: {root}")
+        raise FileNotFoundError(f"{root_name}: dataset root not found: {root}")
     sink: list[BrokenSequence] = []
     try:
         if broken is None:
@@ -757,16 +751,16 @@ def load_sequences(
                 seqs = load_dataset(dataset, root, sequences=names, **dict(options or {}))
             broken.extend(sink)
     except TypeError as exc:  # an option the reader does not take
-        raise ValueError(f"--dataset-option: {dataset} does not take {sorted(options or {})}: {exc}") from None
+        raise ValueError(f"{name_of.get('dataset_options', 'dataset_options')}: {dataset} does not take {sorted(options or {})}: {exc}") from None
     if not seqs:
         if sink:
             why = "; ".join(f"{b.name}: {b.reason}" for b in sink[:5])
-            raise ValueError(f"--root {root}: none of the {len(sink)} {dataset} sequences can be read ({why})")
-        raise FileNotFoundError(f"--root {root}: no {dataset} sequences found")
+            raise ValueError(f"{root_name} {root}: none of the {len(sink)} {dataset} sequences can be read ({why})")
+        raise FileNotFoundError(f"{root_name} {root}: no {dataset} sequences found")
     if names:
         missing = sorted(set(names) - {s.name for s in seqs} - {b.name for b in sink})
         if missing:
-            raise ValueError(f"--sequences: not in {dataset} at {root}: {', '.join(missing)}")
+            raise ValueError(f"{name_of.get('sequences', 'sequences')}: not in {dataset} at {root}: {', '.join(missing)}")
     return seqs
 
 
@@ -774,26 +768,39 @@ def _show_warning(message: Any, category: Any, filename: str, lineno: int, file:
     print(f"warning: {message}", file=sys.stderr)
 
 
-def cli_main(args: argparse.Namespace) -> int:
-    """``comet-tracker report``: score existing result files and write metrics, tables and plots.
+def run_report(
+    results: str | Path,
+    dataset: str,
+    root: str | Path,
+    *,
+    trackers: Optional[Seq[str]] = None,
+    output: Optional[str | Path] = None,
+    sequences: Optional[Seq[str]] = None,
+    dataset_options: Optional[Mapping[str, Any]] = None,
+    absent: str = "exclude",
+    labels: Optional[Mapping[str, str]] = None,
+) -> dict[str, Any]:
+    """``comet-tracker report``: score existing result files, write metrics, tables and plots, print the tables.
 
-    Sequences that cannot be read are listed and left out, and make the exit code 1.
+    ``results`` holds ``<tracker>/<sequence>.txt`` folders (``trackers``; default: every sub-folder);
+    ``output`` defaults to ``results``; ``sequences`` keeps only these names; ``dataset_options`` are
+    the reader's keyword options, as given to ``eval``; ``labels`` names the arguments in messages
+    (the CLI: its flags). Sequences that cannot be read are listed and left out. Returns
+    :func:`build_report`'s dict plus ``"broken"``, those sequences (the CLI exits 1 when any).
     """
-    absent = getattr(args, "absent", None) or "exclude"
-    check_output_dir(args.output if args.output is not None else args.results, "--output")
+    absent = absent or "exclude"
+    name_of = dict(labels or {})
+    check_output_dir(output if output is not None else results, name_of.get("output", "output"))
     broken: list[BrokenSequence] = []
-    sequences = load_sequences(args.dataset, Path(args.root), getattr(args, "sequences", None),
-                               dataset_options(getattr(args, "dataset_options", None)), broken=broken)
+    seqs = load_sequences(dataset, Path(root), sequences, dataset_options, broken=broken, labels=labels)
     for b in broken:
         print(f"report: sequence {b.name} cannot be read and is left out: {b.reason}", file=sys.stderr)
     with warnings.catch_warnings():
         warnings.simplefilter("always", ResultFileWarning)
         warnings.showwarning = _show_warning
-        rep = build_report(
-            args.results, sequences, dataset=args.dataset, trackers=args.trackers, output=args.output,
-            absent=absent, root=Path(args.root),
-        )
-    out = Path(args.output) if args.output is not None else Path(args.results)
+        rep = build_report(results, seqs, dataset=dataset, trackers=trackers, output=output, absent=absent,
+                           root=Path(root), labels=labels)
+    out = Path(output) if output is not None else Path(results)
     md = rep["tables"]["report.md"]
     overall = md.split("## Overall\n", 1)[1].split("\n## ", 1)[0]
     print(overall.strip())
@@ -807,5 +814,5 @@ def cli_main(args: argparse.Namespace) -> int:
     if broken:
         print(f"report: {len(broken)} sequence(s) could not be read and are not in the tables: "
               + ", ".join(b.name for b in broken), file=sys.stderr)
-        return 1
-    return 0
+    rep["broken"] = broken
+    return rep

@@ -29,7 +29,6 @@ shapes. The report says so. ``--model PATH`` benchmarks any head checkpoint.
 """
 from __future__ import annotations
 
-import argparse
 import math
 import queue
 import tempfile
@@ -50,7 +49,7 @@ from ..hardware import cpu_isa, cpu_model, system_info
 from ..track.tracker import StageTimings, Tracker, load_tracker
 
 __all__ = ["PassResult", "SequenceBench", "BenchReport", "run_bench", "format_report", "system_info", "cpu_model",
-           "cpu_isa", "cli_main"]
+           "cpu_isa"]
 
 STAGES = ("decode",) + StageTimings.STAGES
 STAGE_LABELS = {"decode": "decode", "crop": "crop", "backbone": "backbone", "classifier": "classifier",
@@ -180,8 +179,9 @@ def synthetic_sources(folder: Path, frames: int, seed: int = 1, width: int = 128
     return [FrameSource(seq.name, paths, np.asarray(seq.boxes[0], dtype=np.float64))]
 
 
-def folder_sources(root: Path, frames: int) -> list[FrameSource]:
-    """Every sequence of a ``folder`` dataset, each cut to its first ``frames + 1`` frames."""
+def folder_sources(root: Path, frames: int, name: str = "root") -> list[FrameSource]:
+    """Every sequence of a ``folder`` dataset, each cut to its first ``frames + 1`` frames (``name``: what
+    messages call ``root``)."""
     from ..data import folder
 
     out = []
@@ -193,7 +193,7 @@ def folder_sources(root: Path, frames: int) -> list[FrameSource]:
         if len(paths) >= 2:
             out.append(FrameSource(seq.name, paths, box))
     if not out:
-        raise ValueError(f"--real: no sequence under {root} has two frames and a first-frame box")
+        raise ValueError(f"{name}: no sequence under {root} has two frames and a first-frame box")
     return out
 
 
@@ -373,18 +373,21 @@ def run_bench(
     csrt: bool = True,
     log: Callable[[str], None] = lambda s: None,
     tracker_overrides: Optional[dict[str, Any]] = None,
+    labels: Optional[dict[str, str]] = None,
 ) -> BenchReport:
     """Measure everything the module docstring lists; ``log`` receives progress lines.
 
     ``tracker_overrides``: ``TrackerConfig`` fields for the COMET tracker (``--set``), e.g. to time
     ``box_refinement_iter=0`` or ``CG_iter=0`` against the defaults; the report names them.
+    ``labels`` names ``frames``, ``threads`` and ``real`` in messages (the CLI: its flags).
     """
+    name_of = dict(labels or {})
     if not isinstance(frames, int) or frames < 2:
-        raise ValueError(f"--frames: expected an integer >= 2, got {frames!r}")
+        raise ValueError(f"{name_of.get('frames', 'frames')}: expected an integer >= 2, got {frames!r}")
     if threads is not None and (not isinstance(threads, int) or threads < 1):
-        raise ValueError(f"--threads: expected a positive integer, got {threads!r}")
+        raise ValueError(f"{name_of.get('threads', 'threads')}: expected a positive integer, got {threads!r}")
     if real is not None and not Path(real).is_dir():
-        raise FileNotFoundError(f"--real: folder not found: {real}")
+        raise FileNotFoundError(f"{name_of.get('real', 'real')}: folder not found: {real}")
     if threads is not None:
         torch.set_num_threads(threads)
     overrides: dict[str, Any] = {}
@@ -402,7 +405,7 @@ def run_bench(
         log(f"rendering {frames + 1} synthetic 1280x720 frames (JPEG) ...")
         groups.append(("synthetic 1280x720", synthetic_sources(folder, frames, seed)))
         if real is not None:
-            groups.append((f"real: {real}", folder_sources(Path(real), frames)))
+            groups.append((f"real: {real}", folder_sources(Path(real), frames, name_of.get('real', 'real'))))
         # warm-up: ONNX exports / sessions and the first-call costs of every path
         warm = groups[0][1][0]
         for t in (tracker, sequential):
@@ -508,23 +511,3 @@ def format_report(report: BenchReport) -> str:
         "Wall times depend on the machine's other load (see the load average); CPU times much less.",
     ]
     return "\n".join(lines)
-
-
-def cli_main(args: argparse.Namespace) -> int:
-    """Entry point of ``comet-tracker bench``."""
-    import sys
-
-    def log(msg: str) -> None:
-        print(f"[bench] {msg}", file=sys.stderr, flush=True)
-
-    report = run_bench(
-        model=args.model,
-        frames=int(args.frames),
-        threads=args.threads,
-        device=args.device,
-        real=args.real,
-        log=log,
-        tracker_overrides=dict(parse_overrides(getattr(args, "set", None) or [])),
-    )
-    print(format_report(report))
-    return 0

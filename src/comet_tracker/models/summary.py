@@ -9,7 +9,6 @@ A backbone whose weight package is not installed is skipped with a note saying h
 """
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 from dataclasses import dataclass
@@ -20,7 +19,7 @@ import torch
 from .backbones import BACKBONE_SPECS, build_backbone, list_backbones
 from .comet_net import VARIANTS, build_network, count_parameters
 
-__all__ = ["ModelRow", "collect_rows", "format_table", "cli_main", "CROP_SIZE"]
+__all__ = ["ModelRow", "collect_rows", "format_table", "print_summary", "CROP_SIZE"]
 
 CROP_SIZE = 288
 
@@ -118,10 +117,11 @@ def format_table(rows: Sequence[ModelRow]) -> str:
     return "\n".join(out)
 
 
-def cli_main(args: argparse.Namespace, stream: TextIO | None = None) -> int:
-    """Print the variant x backbone table (feature shapes at a 288x288 crop)."""
+def print_summary(load_weights: bool = True, stream: TextIO | None = None) -> None:
+    """``comet-tracker models``: print the variant x backbone table (feature shapes at a 288x288 crop) to
+    ``stream`` (default stdout); ``load_weights=False`` builds the backbones without their weights."""
     stream = stream or sys.stdout
-    rows, notes = collect_rows(load_weights=not getattr(args, "no_weights", False))
+    rows, notes = collect_rows(load_weights=load_weights)
     print(f"COMET network variants at a {CROP_SIZE}x{CROP_SIZE} crop (shapes are C x H x W per image)", file=stream)
     for v in VARIANTS.values():
         print(f"  {v.name:6s} {v.description}", file=stream)
@@ -129,4 +129,3 @@ def cli_main(args: argparse.Namespace, stream: TextIO | None = None) -> int:
     print(format_table(rows), file=stream)
     for note in notes:
         print(note, file=stream)
-    return 0

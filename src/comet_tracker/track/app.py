@@ -13,7 +13,6 @@ an interactive OpenCV ROI picker when a display and a GUI-enabled OpenCV are ava
 """
 from __future__ import annotations
 
-import argparse
 import datetime as _dt
 import json
 import math
@@ -21,12 +20,12 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Mapping, Optional, Sequence
 
 import cv2
 import numpy as np
 
-__all__ = ["cli_main", "parse_box", "select_roi", "gui_available", "draw_annotation", "format_row"]
+__all__ = ["run_track", "parse_box", "select_roi", "gui_available", "draw_annotation", "format_row"]
 
 _STATE_COLOURS = {"tracked": (0, 220, 0), "uncertain": (255, 190, 0), "lost": (255, 40, 40)}
 
@@ -63,12 +62,13 @@ def gui_available() -> tuple[bool, str]:
     return True, ""
 
 
-def select_roi(frame: np.ndarray) -> np.ndarray:
-    """Ask the user to draw the target box on ``frame`` (RGB) with ``cv2.selectROI``."""
+def select_roi(frame: np.ndarray, name: str = "--init") -> np.ndarray:
+    """Ask the user to draw the target box on ``frame`` (RGB) with ``cv2.selectROI`` (``name``: what the
+    message calls the init box argument when no picker can open)."""
     ok, why = gui_available()
     if not ok:
         raise RuntimeError(
-            f"no init box: pass --init X,Y,W,H (or use a sequence folder with groundtruth.txt); "
+            f"no init box: pass {name} X,Y,W,H (or use a sequence folder with groundtruth.txt); "
             f"the interactive picker is unavailable: {why}"
         )
     title = "comet-tracker: drag a box around the target, then press ENTER or SPACE (c cancels)"
@@ -116,21 +116,22 @@ def _describe_run(out_dir: Path) -> str:
         return ""
 
 
-def _init_from_source(source: Any) -> Optional[np.ndarray]:
-    """The source's default init box; a clear error when a sequence folder's first row is unusable."""
+def _init_from_source(source: Any, name: str) -> Optional[np.ndarray]:
+    """The source's default init box; a clear error (naming the init argument ``name``) when a sequence
+    folder's first row is unusable."""
     if source.init_box is not None:
         return source.init_box
     error = getattr(source, "groundtruth_error", None)
     if error:
         raise ValueError(f"source {source.name!r}: its ground truth gives no init box ({error}); "
-                         "pass the first-frame box with --init X,Y,W,H")
+                         f"pass the first-frame box with {name} X,Y,W,H")
     gt = getattr(source, "groundtruth", None)
     if gt is not None and len(gt):
         row = ",".join(f"{v:g}" for v in np.asarray(gt[0], dtype=np.float64))
         raise ValueError(
             f"source {source.name!r}: row 1 of its ground truth ({getattr(source, 'groundtruth_file', 'groundtruth.txt')}) "
             f"is {row}, not a box with finite x,y and positive w,h, so it cannot start the tracker; "
-            "pass the first-frame box with --init X,Y,W,H"
+            f"pass the first-frame box with {name} X,Y,W,H"
         )
     return None
 
@@ -146,137 +147,202 @@ def _check_init(init: np.ndarray, frame: np.ndarray, flag: str) -> np.ndarray:
         raise ValueError(f"{flag}: {exc}") from None
 
 
-def cli_main(args: argparse.Namespace) -> int:
-    """Run ``comet-tracker track`` with parsed ``args`` (flags declared in ``comet_tracker.cli``).
+def run_track(
+    source: str,
+    *,
+    init: Optional[str | Sequence[float] | np.ndarray] = None,
+    model: str = "comet-lite0",
+    output: str | Path = "track_out",
+    video: bool = False,
+    device: str = "cpu",
+    max_frames: Optional[int] = None,
+    progress: bool = True,
+    force: bool = False,
+    overrides: Optional[Mapping[str, Any]] = None,
+    command: Optional[Sequence[str]] = None,
+    labels: Optional[Mapping[str, str]] = None,
+) -> dict[str, Any]:
+    """``comet-tracker track``: track one object through ``source`` into ``output``; returns ``run.json``'s content.
 
-    Everything is checked before any output is touched: the flags, the output folder (refused when
-    it holds results of an earlier run, unless ``--force``), the source, the init box against the
+    ``source``: a video file, image folder, sequence folder or ``webcam:N``; ``init``: the first-frame
+    box ``(x, y, w, h)`` (or ``"X,Y,W,H"``), else the source's first ground-truth row, else the
+    interactive picker; ``overrides``: ``TrackerConfig`` fields; ``video``: also an annotated mp4;
+    ``force``: replace an earlier run's results in ``output``; ``command``: what ``run.json`` records
+    (default: this process's ``sys.argv``); ``labels``: how messages name the arguments (the CLI:
+    its flags, ``{"init": "--init", ...}``).
+
+    Everything is checked before any output is touched: the arguments, the output folder (refused when
+    it holds results of an earlier run, unless ``force``), the source, the init box against the
     first frame, the model and the tracker's initialisation. Then ``boxes.txt`` gets one row per
     frame as it is made (line-buffered: a killed run keeps every row it wrote), the video is encoded
     by a child process that finishes the mp4 even if this one is killed, and ``run.json`` records
     the model, its card, the resolved tracker settings, the version and how the run ended.
     """
-    import torch
-
-    from .._version import __version__
-    from ..config import parse_overrides, to_dict
-    from ..data.video import BackgroundVideoWriter, open_source
+    from ..data.video import open_source
     from ..files import atomic_write_text, check_output_dir
-    from .tracker import check_overrides, clamp_to_image, load_tracker
+    from .tracker import check_overrides, load_tracker
 
-    max_frames: Optional[int] = args.max_frames
+    name_of = dict(labels or {})
+    init_name, output_name = name_of.get("init", "init"), name_of.get("output", "output")
     if max_frames is not None and max_frames < 1:
-        raise ValueError(f"--max-frames: expected a positive integer, got {max_frames}")
-    init = parse_box(args.init) if args.init is not None else None
-    overrides = dict(parse_overrides(getattr(args, "set", None) or []))
-    check_overrides(overrides, "--set")
-    out_dir = check_output_dir(args.output)
-    force = bool(getattr(args, "force", False))
-    source = open_source(args.source)
-    with source:
-        video_name = f"{source.name or 'track'}.mp4" if args.video else None
+        raise ValueError(f"{name_of.get('max_frames', 'max_frames')}: expected a positive integer, got {max_frames}")
+    init = _init_argument(init, init_name)
+    overrides = dict(overrides or {})
+    check_overrides(overrides, name_of.get("overrides", "overrides"))
+    out_dir = check_output_dir(output, output_name)
+    src = open_source(source)
+    with src:
+        video_name = f"{src.name or 'track'}.mp4" if video else None
         existing = _existing_results(out_dir, video_name)
         if existing and not force:
             raise ValueError(
-                f"--output: {out_dir} already holds results of an earlier run{_describe_run(out_dir)}: "
-                f"{', '.join(p.name for p in existing)}; pass --force to replace them, or choose another --output"
+                f"{output_name}: {out_dir} already holds results of an earlier run{_describe_run(out_dir)}: "
+                f"{', '.join(p.name for p in existing)}; pass {name_of.get('force', 'force')} to replace them, "
+                f"or choose another {output_name}"
             )
-        frames = iter(source)
+        frames = iter(src)
         first = next(frames, None)
         if first is None:
-            raise ValueError(f"source {args.source}: no frames could be read")
-        flag = "--init"
+            raise ValueError(f"source {source}: no frames could be read")
+        flag = init_name
         if init is None:
-            init = _init_from_source(source)
+            init = _init_from_source(src, init_name)
             flag = "ground truth row 1"
         if init is None:
-            init = select_roi(first)
+            init = select_roi(first, init_name)
             flag = "ROI"
         init = _check_init(init, first, flag)
-        tracker = load_tracker(args.model, device=args.device, **overrides)
+        tracker = load_tracker(model, device=device, **overrides)
         t0 = time.perf_counter()
         tracker.initialize(first, init)  # the last check: a box the tracker refuses touches no output
         t_track = time.perf_counter()
-        H, W = first.shape[:2]
-        row0 = clamp_to_image(init, W, H)
         try:
             out_dir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise ValueError(f"--output: cannot create {out_dir}: {exc.strerror or exc}") from None
-        run_info: dict[str, Any] = {
-            "model": str(args.model),
-            "tracker": tracker.name,
-            "card": {k: v for k, v in getattr(tracker, "card", {}).items() if k != "tracker"},
-            "tracker_config": to_dict(tracker.config) if getattr(tracker, "config", None) is not None else None,
-            "overrides": overrides,
-            "comet_tracker": __version__,
-            "source": str(args.source),
-            "init": [float(v) for v in init],
-            "device": str(args.device),
-            "command": ["comet-tracker", *sys.argv[1:]],
-            "started": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-            "status": "running",
-            "frames": None,
-        }
+            raise ValueError(f"{output_name}: cannot create {out_dir}: {exc.strerror or exc}") from None
+        run_info = _run_info(tracker, model, overrides, source, init, device, command)
         atomic_write_text(out_dir / RUN_FILE, json.dumps(run_info, indent=2, default=str) + "\n")
-        total = source.num_frames
-        if max_frames is not None:
-            total = max_frames if total is None else min(total, max_frames)
-        writer = None
-        if video_name is not None:
-            writer = BackgroundVideoWriter(out_dir / video_name, source.fps, (W, H))
-        from tqdm import tqdm
-
-        bar = tqdm(total=total, unit="frame", disable=bool(args.no_progress), dynamic_ncols=True, file=sys.stderr)
-        boxes_path = out_dir / "boxes.txt"
-        n = 0
-        status = "failed"
-        try:
-            # line-buffered: each row reaches the OS as it is written, so a SIGKILL loses none
-            with open(boxes_path, "w", encoding="utf-8", buffering=1) as fh:
-                frame: Optional[np.ndarray] = first
-                while frame is not None:
-                    if n == 0:
-                        box, score, state = row0, 1.0, "tracked"
-                    else:
-                        box, score, state = tracker.track(frame)
-                    fh.write(format_row(box, score, state) + "\n")
-                    if writer is not None:
-                        writer.write(draw_annotation(frame, box, score, state, n))
-                    n += 1
-                    bar.update(1)
-                    if n > 1:
-                        bar.set_postfix(fps=f"{(n - 1) / max(time.perf_counter() - t_track, 1e-9):.1f}", state=state)
-                    if max_frames is not None and n >= max_frames:
-                        break
-                    frame = next(frames, None)
-            status = "complete"
-        except KeyboardInterrupt:
-            status = "interrupted"
-            raise
-        finally:
-            bar.close()
-            if writer is not None:
-                writer.close()
-            announced = source.num_frames
-            short = (status == "complete" and announced is not None and n < announced
-                     and (max_frames is None or n < max_frames))
-            run_info.update(status=status, frames=n,
-                            finished=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
-            if short:
-                run_info["ended_early"] = f"read {n} of the {announced} frames the source announced"
-            atomic_write_text(out_dir / RUN_FILE, json.dumps(run_info, indent=2, default=str) + "\n")
+        written, short = _track_frames(tracker, src, first, frames, init, t_track, out_dir, video_name, max_frames,
+                                       progress, run_info)
         elapsed = time.perf_counter() - t0
-    if short:
-        print(f"warning: {args.source}: read {n} of the {announced} frames its container announces; the file "
+    _print_summary(tracker, source, elapsed, out_dir, written, run_info["frames"], short)
+    return run_info
+
+
+def _init_argument(init: Any, name: str) -> Optional[np.ndarray]:
+    """``init`` as a float64 ``(4,)`` box (``"X,Y,W,H"`` text is parsed), or None; errors name ``name``."""
+    if init is None:
+        return None
+    if isinstance(init, str):
+        return parse_box(init, name)
+    box = np.asarray(init, dtype=np.float64).reshape(-1)
+    if box.shape != (4,) or not np.all(np.isfinite(box)) or box[2] <= 0 or box[3] <= 0:
+        raise ValueError(f"{name}: expected four numbers x, y, w, h (finite, w and h positive), got {box.tolist()}")
+    return box
+
+
+def _run_info(tracker: Any, model: str, overrides: dict[str, Any], source: str, init: np.ndarray, device: str,
+              command: Optional[Sequence[str]]) -> dict[str, Any]:
+    """``run.json``'s content when tracking starts (``status`` running)."""
+    from .._version import __version__
+    from ..config import to_dict
+
+    return {
+        "model": str(model),
+        "tracker": tracker.name,
+        "card": {k: v for k, v in getattr(tracker, "card", {}).items() if k != "tracker"},
+        "tracker_config": to_dict(tracker.config) if getattr(tracker, "config", None) is not None else None,
+        "overrides": overrides,
+        "comet_tracker": __version__,
+        "source": str(source),
+        "init": [float(v) for v in init],
+        "device": str(device),
+        "command": list(command) if command is not None else list(sys.argv),
+        "started": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "status": "running",
+        "frames": None,
+    }
+
+
+def _track_frames(tracker: Any, src: Any, first: np.ndarray, frames: Any, init: np.ndarray, t_track: float,
+                  out_dir: Path, video_name: Optional[str], max_frames: Optional[int], progress: bool,
+                  run_info: dict[str, Any]) -> tuple[list[Path], Optional[int]]:
+    """Track every frame after ``first`` (``tracker`` was initialised on it at ``t_track``), one
+    ``boxes.txt`` row each as it is made (and a video frame), then record how the run ended in
+    ``run.json`` (``run_info``, updated). Returns the files written besides ``run.json``, and the
+    frame count the source announced when it ended before that (else None)."""
+    from tqdm import tqdm
+
+    from ..data.video import BackgroundVideoWriter
+    from ..files import atomic_write_text
+    from .tracker import clamp_to_image
+
+    H, W = first.shape[:2]
+    row0 = clamp_to_image(init, W, H)
+    total = src.num_frames
+    if max_frames is not None:
+        total = max_frames if total is None else min(total, max_frames)
+    writer = None
+    if video_name is not None:
+        writer = BackgroundVideoWriter(out_dir / video_name, src.fps, (W, H))
+    bar = tqdm(total=total, unit="frame", disable=not progress, dynamic_ncols=True, file=sys.stderr)
+    boxes_path = out_dir / "boxes.txt"
+    n = 0
+    status = "failed"
+    try:
+        # line-buffered: each row reaches the OS as it is written, so a SIGKILL loses none
+        with open(boxes_path, "w", encoding="utf-8", buffering=1) as fh:
+            frame: Optional[np.ndarray] = first
+            while frame is not None:
+                if n == 0:
+                    box, score, state = row0, 1.0, "tracked"
+                else:
+                    box, score, state = tracker.track(frame)
+                fh.write(format_row(box, score, state) + "\n")
+                if writer is not None:
+                    writer.write(draw_annotation(frame, box, score, state, n))
+                n += 1
+                bar.update(1)
+                if n > 1:
+                    bar.set_postfix(fps=f"{(n - 1) / max(time.perf_counter() - t_track, 1e-9):.1f}", state=state)
+                if max_frames is not None and n >= max_frames:
+                    break
+                frame = next(frames, None)
+        status = "complete"
+    except KeyboardInterrupt:
+        status = "interrupted"
+        raise
+    finally:
+        bar.close()
+        if writer is not None:
+            writer.close()
+        announced = src.num_frames
+        short = (status == "complete" and announced is not None and n < announced
+                 and (max_frames is None or n < max_frames))
+        run_info.update(status=status, frames=n,
+                        finished=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
+        if short:
+            run_info["ended_early"] = f"read {n} of the {announced} frames the source announced"
+        atomic_write_text(out_dir / RUN_FILE, json.dumps(run_info, indent=2, default=str) + "\n")
+    return [boxes_path] + ([writer.path] if writer is not None else []), (announced if short else None)
+
+
+def _print_summary(tracker: Any, source: str, elapsed: float, out_dir: Path, written: list[Path], n: int,
+                   announced: Optional[int]) -> None:
+    """The lines ``track`` prints at the end: a warning when the source ended before the ``announced``
+    frame count (None: it did not), then frames, frame rate, files, and the per-stage times."""
+    import torch
+
+    if announced is not None:
+        print(f"warning: {source}: read {n} of the {announced} frames its container announces; the file "
               f"ended early (truncated or damaged?), so boxes.txt has {n} rows", file=sys.stderr)
     summary = tracker.timings.summary()
+    boxes_path, video = written[0], written[1:]
     print(
-        f"tracked {n} frames of {args.source} with {tracker.name} in {elapsed:.1f} s "
+        f"tracked {n} frames of {source} with {tracker.name} in {elapsed:.1f} s "
         f"({summary['fps']:.1f} frames/s after init, init {summary['init_ms']:.0f} ms); "
-        f"wrote {boxes_path}, {out_dir / RUN_FILE}" + (f" and {writer.path}" if writer is not None else "")
+        f"wrote {boxes_path}, {out_dir / RUN_FILE}" + (f" and {video[0]}" if video else "")
     )
     print("per frame, wall ms: " + ", ".join(f"{k} {v:.1f}" for k, v in summary["ms"].items()))
     print("per frame, CPU ms:  " + ", ".join(f"{k} {v:.1f}" for k, v in summary["cpu_ms"].items())
           + f" (total {summary['cpu_ms_per_frame']:.1f}; torch threads {torch.get_num_threads()})")
-    return 0
