@@ -21,7 +21,6 @@ MODULE_CAPS = {
     "data/synthetic.py": 1700,  # plan / render / objects / cache in one file
     "data/warp_pairs.py": 730,
     "eval/report.py": 830,
-    "eval/runner.py": 810,  # the eval experiment and its CLI
     "track/classifier.py": 800,
     "track/tracker.py": 1250,  # the ATOM/COMET state machine with scheduling, timings and loading
     "train/trainer.py": 1090,  # DDP helpers, dataset assembly, logging, fault injection, CLI
@@ -35,9 +34,7 @@ FUNCTION_CAPS = {
     "data/warp_pairs.py:__init__": 140,
     "demo.py:run_demo": 85,
     "eval/report.py:_tables": 125,
-    "eval/runner.py:_run_parallel": 97,
-    "eval/runner.py:cli_main": 130,
-    "track/app.py:cli_main": 138,
+    "eval/execution.py:_run_parallel": 97,
     "track/config.py:__post_init__": 110,  # one validation per field, in field order
     "track/refine.py:refine_boxes": 106,  # Algorithm 2, one documented algorithm
     "track/tracker.py:load_tracker": 88,
