@@ -510,3 +510,65 @@ def test_cli_eval_perturb_scores_the_perturbed_truth_beside_the_clean_one(folder
     assert "too few to occlude 7" in err_text
     with pytest.raises(SystemExit):
         main(["eval", "--help"])
+
+
+# --------------------------------------------------------------------------------------------------
+# the Python API: Experiment
+# --------------------------------------------------------------------------------------------------
+_TIMING_KEYS = {"fps", "init_ms", "startup_s"}
+
+
+def _without_timings(block):
+    if isinstance(block, dict):
+        return {k: _without_timings(v) for k, v in block.items() if k not in _TIMING_KEYS}
+    return block
+
+
+def test_experiment_run_gives_the_metrics_and_files_of_the_cli(folder_data, tmp_path, capsys):
+    """``Experiment(...).run()`` is ``comet-tracker eval``: same result files, settings and metrics."""
+    from comet_tracker.eval import Experiment as Exported
+    from comet_tracker.eval.runner import Experiment
+
+    assert Exported is Experiment
+    cli_out, py_out = tmp_path / "cli", tmp_path / "py"
+    assert _eval(folder_data, cli_out, "--sequences", "a,c", "--perturb", "camera_shake=4") == 0
+    cli_printed = capsys.readouterr().out
+    result = Experiment(dataset="folder", root=folder_data, tracker="csrt", output=py_out, sequences=["a", "c"],
+                        threads=1, perturbations={"camera_shake": 4}).run()
+    py_printed = capsys.readouterr().out
+    name = "csrt@camera_shake=4"
+    assert result.ok and result.name == name and result.folder == py_out / name and not result.broken
+    assert [o.sequence for o in result.run.outcomes] == ["a", "c"] and not result.run.failed
+    cli_metrics = json.loads((cli_out / name / "metrics.json").read_text())
+    assert result.metrics == json.loads((py_out / name / "metrics.json").read_text())
+    assert _without_timings(result.metrics) == _without_timings(cli_metrics)
+    assert result.score.overall.auc == pytest.approx(cli_metrics["overall"]["auc"])
+    for seq in "ac":
+        assert (py_out / name / f"{seq}.txt").read_text() == (cli_out / name / f"{seq}.txt").read_text()
+    assert sorted(p.name for p in (py_out / name).iterdir()) == sorted(p.name for p in (cli_out / name).iterdir())
+    cli_settings = json.loads((cli_out / name / "settings.json").read_text())
+    py_settings = json.loads((py_out / name / "settings.json").read_text())
+    assert cli_settings["command"][0] == "comet-tracker"  # the CLI's own command line (here: pytest's argv)
+    for k in ("command", "started"):
+        del cli_settings[k], py_settings[k]
+    assert py_settings == cli_settings
+    # the same lines, but for the timings and the folders
+    assert [line.split(":")[0] for line in py_printed.splitlines()] == [line.split(":")[0] for line in cli_printed.splitlines()]
+
+
+def test_experiment_errors_name_the_argument_not_the_flag(folder_data, tmp_path):
+    from comet_tracker.eval.runner import Experiment
+
+    out = tmp_path / "out"
+    base = dict(dataset="folder", root=folder_data, tracker="kcf", output=out)
+    for extra, msg in (({"runs": 0}, "^runs: expected an integer"), ({"threads": 0}, "^threads:"),
+                       ({"root": tmp_path / "nowhere"}, "^root: dataset root not found"),
+                       ({"sequences": ["zz"]}, "zz"), ({"absent": "maybe"}, "^absent: expected one of"),
+                       ({"overrides": {"CG_iter": 1}}, "^overrides: TrackerConfig overrides apply"),
+                       ({"model": "comet-r50"}, "^model applies"),
+                       ({"perturbations": {"occlusion": 50}}, "^perturbations: no sequence can take occlusion=50")):
+        with pytest.raises((ValueError, FileNotFoundError), match=msg):
+            Experiment(**{**base, **extra}).run()
+        assert not out.exists()  # nothing written
+    with pytest.raises(ValueError, match="^--runs: expected"):  # the CLI passes its flags as labels
+        Experiment(**base, runs=0, labels={"runs": "--runs"}).run()
