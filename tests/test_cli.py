@@ -121,3 +121,12 @@ def test_no_library_module_imports_argparse():
     assert users <= set(ARGPARSE_ALLOWED), f"argparse outside comet_tracker/cli/: {sorted(users - set(ARGPARSE_ALLOWED))}"
     stale = set(ARGPARSE_ALLOWED) - users
     assert not stale, f"no longer import argparse, drop from ARGPARSE_ALLOWED: {sorted(stale)}"
+
+
+def test_only_main_imports_the_cli():
+    """The command sits on top of the library: no library module reaches ``comet_tracker.cli``."""
+    from test_import_layers import import_graph
+
+    bad = [f"{m} -> {d}" for m, deps in import_graph().items() for d in deps
+           if d.startswith("comet_tracker.cli") and not m.startswith("comet_tracker.cli") and m != "comet_tracker.__main__"]
+    assert not bad, "library modules importing the CLI:\n" + "\n".join(sorted(bad))
