@@ -23,7 +23,7 @@ MODULE_CAPS = {
     "eval/report.py": 830,
     "track/classifier.py": 800,
     "track/tracker.py": 1250,  # the ATOM/COMET state machine with scheduling, timings and loading
-    "train/trainer.py": 1090,  # DDP helpers, dataset assembly, logging, fault injection, CLI
+    "train/trainer.py": 1010,  # dataset assembly, feature-pool wiring, fault injection, CLI (DDP helpers and logs split out)
 }
 
 # "module:function" -> cap on its length in lines

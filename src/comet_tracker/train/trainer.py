@@ -458,7 +458,7 @@ class _Run:
         n = rt.num_threads
         if n == 0 and "OMP_NUM_THREADS" not in os.environ:
             cores = max(1, (os.cpu_count() or 1) // max(1, self.env.local_world_size))
-            if self.device.type == "cpu" and rt.backbone_in_workers and self.cfg.feature_pool.pairs == 0:
+            if self.device.type == "cpu" and rt.backbone_in_workers:
                 # The workers (one thread each) carry the backbone; leave them their cores.
                 cores -= rt.num_workers
             n = max(1, cores)
@@ -526,7 +526,7 @@ class _Run:
 
             cv2.setNumThreads(1)
 
-        def loader(dataset: PairDataset, batches: Any, persistent: bool = True) -> torch.utils.data.DataLoader:
+        def loader(dataset: Any, batches: Any, persistent: bool = True, collate: Any = collate) -> torch.utils.data.DataLoader:
             kwargs: dict[str, Any] = {}
             if rt.num_workers > 0:
                 kwargs.update(
@@ -592,9 +592,9 @@ class _Run:
             log.info("feature pool (%s): %d rows, %.2f GB, built in %.0f s", kind, pool.rows, pool.nbytes() / 1e9, pool.manifest["build_seconds"])
         spe = cfg.schedule.samples_per_epoch if train else 0
         proc = cfg.processing if train and fp.resample_proposals else None
-        ds = PoolDataset(folder, cfg.seed, spe, proc, self.n_ref)
-        return torch.utils.data.DataLoader(ds, batch_sampler=self.train_batches if train else self.val_batches,
-                                           collate_fn=PoolCollate(self.channels_last))  # fmt: skip
+        # Workers read the rows and redraw the proposals (about 20 ms a pair) while the head trains.
+        return loader(PoolDataset(folder, cfg.seed, spe, proc, self.n_ref), self.train_batches if train else self.val_batches,
+                      collate=PoolCollate(self.channels_last))  # fmt: skip
 
     # ------------------------------------------------------------------ checkpoints
     def _state(self, epoch_end: bool) -> dict[str, Any]:
