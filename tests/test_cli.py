@@ -45,9 +45,7 @@ REQUIRED = {
 
 # modules outside cli/ that may still import argparse, each with the reason; the test below fails once
 # one no longer needs its entry
-ARGPARSE_ALLOWED = {
-    "train/trainer.py": "trainer.cli_main(args) stays until the trainer split (cli/train.py calls it)",
-}
+ARGPARSE_ALLOWED: dict[str, str] = {}
 
 
 def _subparsers() -> dict[str, argparse.ArgumentParser]:

@@ -19,5 +19,5 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..train import trainer
 
-    # trainer.cli_main moves to a plain function with the trainer split
-    return int(trainer.cli_main(args) or 0)
+    return trainer.run_training(args.config, args.output, data=args.data or [], overrides=args.set or [],
+                                resume=bool(args.resume), device=args.device)

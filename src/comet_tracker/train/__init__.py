@@ -5,7 +5,7 @@
 * :mod:`.processing` -- crops, augmentation, Algorithm 1 proposals and targets of one pair;
 * :mod:`.loss` -- ``L_IoU + lambda L_CLE``;
 * :mod:`.checkpointing` -- atomic checkpoints (head safetensors + card, training state);
-* :mod:`.trainer` -- ``comet-tracker train`` (:func:`train`, ``cli_main``).
+* :mod:`.trainer` -- ``comet-tracker train`` (:func:`train`, :func:`run_training`).
 
 Heavy modules load on first use, so ``import comet_tracker.train`` stays cheap.
 """

@@ -31,7 +31,6 @@ and ``summary.json``.
 """
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import logging
@@ -43,7 +42,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Optional
+from typing import Any, Callable, Mapping, Optional, Sequence
 
 import numpy as np
 import torch
@@ -75,7 +74,7 @@ from .processing import PairDataset, PairProcessor
 from .run_log import CsvLog, tensorboard_writer
 from .sampler import TRAIN_STREAM, VALIDATION_STREAM, PairSampler, RankBatchSampler, split_holdout
 
-__all__ = ["cli_main", "train", "TrainResult", "TrainingInterrupted", "build_pair_sampler", "FeatureCollate"]
+__all__ = ["run_training", "train", "TrainResult", "TrainingInterrupted", "build_pair_sampler", "FeatureCollate"]
 
 log = logging.getLogger("comet_tracker.train")
 
@@ -963,15 +962,27 @@ def _setup_logging(env: DistEnv) -> None:
     root.setLevel(logging.INFO if env.is_main else logging.WARNING)
 
 
-def cli_main(args: argparse.Namespace) -> int:
-    """``comet-tracker train --config FILE --output DIR [--data NAME=DIR ...] [--resume] [--device D] [--set K=V ...]``."""
+def run_training(
+    config: str | Path,
+    output: str | Path,
+    data: Sequence[str] = (),
+    overrides: Sequence[str] = (),
+    resume: bool = False,
+    device: Optional[str] = None,
+) -> int:
+    """What ``comet-tracker train`` does: load ``config`` with ``overrides`` (``KEY=VALUE``, TOML values),
+    read ``data`` roots (``NAME=DIR``), train into ``output``, and return the exit status.
+
+    Logging goes to stderr (rank 0 at INFO, others WARNING). A SIGTERM/SIGINT stop checkpoints and
+    returns ``128 + signal``; under torchrun the process group is destroyed on the way out.
+    """
     env = dist_env()
     _setup_logging(env)
-    cfg = load_train_config(args.config, parse_overrides(args.set or []))
-    roots = parse_data_roots(args.data or [])
-    check_output_dir(args.output)
+    cfg = load_train_config(config, parse_overrides(list(overrides)))
+    roots = parse_data_roots(list(data))
+    check_output_dir(Path(output))
     try:
-        train(cfg, args.output, roots, resume=bool(args.resume), device=args.device)
+        train(cfg, output, roots, resume=bool(resume), device=device)
     except TrainingInterrupted as stop:
         log.warning("%s", stop)
         return 128 + stop.signum
