@@ -191,13 +191,22 @@ class ProcessingConfig:
 
 @dataclass(frozen=True)
 class LossConfig:
-    """Multitask loss ``L = L_IoU + lambda * L_CLE`` (paper Sec. 3.2, lambda = 4)."""
+    """Multitask loss ``L = L_IoU + lambda * L_CLE`` (paper Sec. 3.2, lambda = 4).
+
+    ``lambda_stationarity`` (beyond the paper, 0 = off) adds ``train.loss.iou_stationarity``: the
+    squared, size-scaled gradient of the predicted IoU at each training pair's true box, so the IoU
+    surface that Algorithm 2 climbs is flat at the target instead of sloping (towards smaller boxes,
+    typically). It costs one extra box per pair and a second-order backward pass.
+    """
 
     lambda_cle: float = 4.0
+    lambda_stationarity: float = 0.0
 
     def __post_init__(self) -> None:
         if self.lambda_cle < 0:
             raise ConfigError(f"loss.lambda_cle: expected a number >= 0, got {self.lambda_cle!r}")
+        if self.lambda_stationarity < 0:
+            raise ConfigError(f"loss.lambda_stationarity: expected a number >= 0, got {self.lambda_stationarity!r}")
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from torch import Tensor
 
 from ..geometry import box_iou, center_location_error
 
-__all__ = ["LossOutput", "comet_loss", "smooth_l1", "make_targets", "LAMBDA_CLE"]
+__all__ = ["LossOutput", "comet_loss", "smooth_l1", "make_targets", "iou_stationarity", "LAMBDA_CLE"]
 
 LAMBDA_CLE = 4.0  # paper Sec. 4.1: lambda = 4
 
@@ -84,6 +84,28 @@ def comet_loss(
         raise ValueError(f"cle_target: expected shape ({B}, {N}, 2), got {_shape(cle_target)}")
     loss_cle = smooth_l1(cle_pred - cle_target[:, None].to(cle_pred.dtype)).mean()
     return LossOutput(loss_iou + lambda_cle * loss_cle, {"iou": loss_iou, "cle": loss_cle})
+
+
+def iou_stationarity(iou_at_gt: Tensor, gt_boxes: Tensor) -> Tensor:
+    """Mean squared size-scaled gradient of the predicted IoU at the ground-truth box (beyond the paper).
+
+    Algorithm 2 moves a box by ``beta * (g_x w, g_y h, g_w w, g_h h)``, the IoU gradient scaled by the
+    box size. At the true box that step should be zero, because the true IoU peaks there; a head that
+    regresses IoU well on random proposals can still slope at the target (a shrinking drift of the
+    refined boxes is the typical symptom). This term, ``mean_{b,r} |g(G) * (w, h, w, h)|^2`` with ``g``
+    the gradient of ``iou_at_gt`` with respect to ``gt_boxes``, is added to the loss with weight
+    ``loss.lambda_stationarity`` (0 = the paper's loss). The graph is kept, so it trains the head.
+
+    Args:
+        iou_at_gt: ``(B, R)`` predicted IoU of each sample's ground-truth box, computed from
+            ``gt_boxes`` so that autograd can differentiate it.
+        gt_boxes: ``(B, 1, 4)`` xywh boxes with ``requires_grad``.
+    """
+    if not gt_boxes.requires_grad:
+        raise ValueError("gt_boxes: must require grad (the term is a gradient with respect to them)")
+    (g,) = torch.autograd.grad(iou_at_gt.sum(), gt_boxes, create_graph=True)
+    scale = gt_boxes[..., 2:].detach().repeat(1, 1, 2)
+    return ((g * scale) ** 2).sum(-1).mean()
 
 
 def make_targets(gt: Tensor, proposals: Tensor, cle_clamp: float = 1.0) -> tuple[Tensor, Tensor]:

@@ -69,6 +69,7 @@ from .config import (
     resolve_root,
 )
 from .feature_pool import PoolCollate, PoolDataset, ensure_pool
+from .loss import iou_stationarity
 from .distributed import DistEnv, all_reduce_sum, dist_env, init_process_group, training_device
 from .processing import PairDataset, PairProcessor
 from .run_log import CsvLog, tensorboard_writer
@@ -697,8 +698,18 @@ class _Run:
     def _forward(self, batch: dict[str, Any], module: nn.Module) -> tuple[Tensor, dict[str, Tensor]]:
         dev = self.device
         ref, test = self._features(batch)
-        iou, cle = module(ref, test, batch["ref_boxes"].to(dev), batch["proposals"].to(dev))
-        return self.loss(iou, cle, batch["iou_target"].to(dev), batch["cle_target"].to(dev))
+        proposals = batch["proposals"].to(dev)
+        lam = self.cfg.loss.lambda_stationarity
+        if not (lam > 0 and torch.is_grad_enabled()):
+            iou, cle = module(ref, test, batch["ref_boxes"].to(dev), proposals)
+            return self.loss(iou, cle, batch["iou_target"].to(dev), batch["cle_target"].to(dev))
+        # The true box rides along as proposal N (one forward pass), differentiable for the term.
+        n = proposals.shape[1]
+        gt = batch["test_box"].to(dev)[:, None, :].clone().requires_grad_(True)
+        iou, cle = module(ref, test, batch["ref_boxes"].to(dev), torch.cat([proposals, gt], dim=1))
+        total, parts = self.loss(iou[..., :n], None if cle is None else cle[..., :n, :], batch["iou_target"].to(dev), batch["cle_target"].to(dev))
+        stat = iou_stationarity(iou[..., n], gt)
+        return total + lam * stat, {**parts, "stationarity": stat}
 
     def validate(self) -> dict[str, float]:
         if self.val_loader is None:
@@ -867,7 +878,8 @@ class _Run:
         if not self.env.is_main:
             return
         if self.csv is None:
-            self.csv = CsvLog(self.out / "train_log.csv", [k for k in sorted(losses) if k != "loss"])
+            parts = {k for k in losses if k != "loss"} | ({"stationarity"} if self.cfg.loss.lambda_stationarity > 0 else set())
+            self.csv = CsvLog(self.out / "train_log.csv", sorted(parts))
             # Rows a killed run logged after its last checkpoint are redone now: drop them.
             self.csv.truncate_after(self.start_step)
         row = {k: v for k, v in entry.items() if k not in losses}
