@@ -18,10 +18,10 @@ SMOKE = REPO / "configs" / "smoke.toml"
 def test_the_term_is_the_size_scaled_squared_gradient():
     gt = torch.tensor([[[10.0, 20.0, 4.0, 8.0]], [[0.0, 0.0, 2.0, 2.0]]], requires_grad=True)
     a = torch.tensor([1.0, -2.0, 0.5, 3.0])
-    iou = (gt[:, 0, :] * a).sum(-1)[:, None].expand(2, 3)  # (B, R) = (2, 3), gradient 3a per sample
+    iou = (gt[:, 0, :] * a).sum(-1)[:, None] * torch.tensor([0.5, 1.0, 1.5])  # (B, R) = (2, 3); mean over R: gradient a
     value = iou_stationarity(iou, gt)
     s = torch.tensor([[4.0, 8.0, 4.0, 8.0], [2.0, 2.0, 2.0, 2.0]])
-    expected = (((3 * a) * s) ** 2).sum(-1).mean()
+    expected = ((a * s) ** 2).sum(-1).mean()
     assert value.item() == pytest.approx(expected.item())
     peak = -((gt - torch.tensor([10.0, 20.0, 4.0, 8.0])) ** 2).sum((-1, -2))[:, None]
     assert iou_stationarity(peak[:1], gt).item() == pytest.approx(0.0)  # flat at a maximum
@@ -42,7 +42,7 @@ def test_minimising_the_term_flattens_the_head_at_the_true_box():
     def term() -> torch.Tensor:
         gt = torch.tensor([[44.0, 42, 28, 26]]).repeat(2, 1, 1).requires_grad_(True)
         iou, _ = net(ref, test, ref_boxes, torch.cat([others, gt], 1))
-        return iou_stationarity(iou[..., -1], gt)
+        return iou_stationarity(iou[:, :1, -1], gt)
 
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     first = term()

@@ -97,13 +97,15 @@ def iou_stationarity(iou_at_gt: Tensor, gt_boxes: Tensor) -> Tensor:
     ``loss.lambda_stationarity`` (0 = the paper's loss). The graph is kept, so it trains the head.
 
     Args:
-        iou_at_gt: ``(B, R)`` predicted IoU of each sample's ground-truth box, computed from
-            ``gt_boxes`` so that autograd can differentiate it.
+        iou_at_gt: ``(B, R)`` predicted IoU of each sample's ground-truth box under R modulations,
+            computed from ``gt_boxes`` so that autograd can differentiate it; the gradient is that of
+            their mean over R (the trainer passes R = 1: the reference GT's modulation, which is
+            the one the tracker refines with).
         gt_boxes: ``(B, 1, 4)`` xywh boxes with ``requires_grad``.
     """
     if not gt_boxes.requires_grad:
         raise ValueError("gt_boxes: must require grad (the term is a gradient with respect to them)")
-    (g,) = torch.autograd.grad(iou_at_gt.sum(), gt_boxes, create_graph=True)
+    (g,) = torch.autograd.grad(iou_at_gt.mean(-1).sum(), gt_boxes, create_graph=True)
     scale = gt_boxes[..., 2:].detach().repeat(1, 1, 2)
     return ((g * scale) ** 2).sum(-1).mean()
 

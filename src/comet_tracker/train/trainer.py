@@ -391,6 +391,26 @@ def _build_network(cfg: TrainConfig, n_ref: int):
         raise ConfigError(f"model.network: {exc}") from None
 
 
+def _load_initial_head(net: nn.Module, source: str) -> None:
+    """Copy the weights of ``source`` (``model.init_head``: zoo name, ``.safetensors`` or checkpoint folder) into ``net``."""
+    from ..models import zoo
+    from ..models.checkpoint import load_head
+
+    path, sha = Path(source).expanduser(), None
+    if path.is_dir():
+        path = path / HEAD_FILE
+    elif not path.exists() and source in zoo.list_models():
+        resolved = zoo.resolve(source)
+        path, sha = resolved.head_path, resolved.head_sha256
+    src, _ = load_head(path, expected_sha256=sha)
+    ours, theirs = to_dict(net.config), to_dict(src.config)
+    diff = [k for k in sorted(set(ours) | set(theirs)) if ours.get(k) != theirs.get(k)]
+    if diff:
+        raise ValueError(f"model.init_head {source}: its network differs from this config's in {', '.join(diff)}")
+    net.load_state_dict(src.state_dict())
+    log.info("head initialised from %s", path)
+
+
 def _loss_fn(cfg: TrainConfig):
     from .loss import comet_loss
 
@@ -417,7 +437,10 @@ class _Run:
         # Models before the (slow) dataset scan, so a config mistake there fails at once.
         self.n_ref = _effective_reference_proposals(cfg)
         self.backbone = _build_backbone(cfg, self.device)
-        net = _build_network(cfg, self.n_ref).to(self.device)
+        net = _build_network(cfg, self.n_ref)
+        if cfg.model.init_head:
+            _load_initial_head(net, cfg.model.init_head)
+        net = net.to(self.device)
         cl = cfg.runtime.channels_last
         self.channels_last = cl == "on" or (cl == "auto" and self.device.type == "cpu")
         if self.channels_last:
@@ -708,7 +731,7 @@ class _Run:
         gt = batch["test_box"].to(dev)[:, None, :].clone().requires_grad_(True)
         iou, cle = module(ref, test, batch["ref_boxes"].to(dev), torch.cat([proposals, gt], dim=1))
         total, parts = self.loss(iou[..., :n], None if cle is None else cle[..., :n, :], batch["iou_target"].to(dev), batch["cle_target"].to(dev))
-        stat = iou_stationarity(iou[..., n], gt)
+        stat = iou_stationarity(iou[:, :1, n], gt)  # group 0: modulation by the reference GT, as in tracking
         return total + lam * stat, {**parts, "stationarity": stat}
 
     def validate(self) -> dict[str, float]:
