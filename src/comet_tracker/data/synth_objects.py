@@ -1,9 +1,9 @@
-"""Procedural small aerial objects: 3-D part models, their exact projection, and anti-aliased rendering.
+"""Procedural small aerial objects: 3-D part models, their exact projection and their shading.
 
 An object (car, truck, bus, person, boat, wakeboarder) is a handful of convex *parts*; each part is a
 frustum between a bottom polygon at height ``z0`` and a top polygon (same vertex count) at ``z1``, in
 metres in the object's own frame (x forward, y to the right, z up). The camera model of
-:mod:`comet_tracker.data.synthetic` is an orthographic view tilted by ``tilt`` from nadir followed by a
+:mod:`comet_tracker.data.synth_plan` is an orthographic view tilted by ``tilt`` from nadir followed by a
 2-D homography, so
 
 * the silhouette of a part is exactly the convex hull of its projected vertices, and the silhouette of
@@ -12,8 +12,8 @@ metres in the object's own frame (x forward, y to the right, z up). The camera m
 * drawing, per part in increasing height, only the faces turned towards the viewer is a correct
   hidden-surface removal for these shapes.
 
-Rendering is done in a small super-sampled patch around the object and averaged down (``INTER_AREA``),
-which gives true area-coverage anti-aliasing at a cost of a fraction of a millisecond per object.
+Drawing them (anti-aliased compositing, exact clipping) is :mod:`comet_tracker.data.synth_raster`;
+``render_layer`` and ``clip_convex_polygon`` are re-exported here for the modules that import them from here.
 """
 
 from __future__ import annotations
@@ -22,8 +22,9 @@ import math
 from dataclasses import dataclass
 from typing import Optional, Sequence
 
-import cv2
 import numpy as np
+
+from .synth_raster import clip_convex_polygon, render_layer
 
 __all__ = [
     "CLASSES",
@@ -514,219 +515,3 @@ def shade_colours(model: ObjectModel, heading: float, sun: np.ndarray, ambient: 
     lam = (c * n[:, 0] - s * n[:, 1]) * sun[0] + (s * n[:, 0] + c * n[:, 1]) * sun[1] + n[:, 2] * sun[2]
     k = ambient + (1.0 - ambient) * 1.15 * np.maximum(lam, 0.0)
     return np.clip(model.face_rgb * k[:, None], 0, 255)
-
-
-# --------------------------------------------------------------------------------------------------
-# rasterisation
-# --------------------------------------------------------------------------------------------------
-def _supersample_for(w: int, h: int) -> int:
-    area = w * h
-    if area <= 48 * 48:
-        return 4
-    if area <= 160 * 160:
-        return 2
-    return 1
-
-
-def _erode_convex(polys: np.ndarray, dx: float, dy: float) -> np.ndarray:
-    """Move every edge of convex polygons (P,n,2) inwards by ``dx * |nx| + dy * |ny|`` (n: unit normal).
-
-    OpenCV's scan-line fill lights the pixels from ``round(x_left)`` to ``round(x_right)`` on rows
-    ``round(y_min)..round(y_max)``: the pixel-centre rule grown by about half a pixel. Eroding first
-    cancels that growth (dx = 0.5, dy = 0.25 measured best against an exact centre test), so rendered
-    shapes are not fatter than their ground-truth box. Polygons with a vanishing edge are returned
-    unchanged (they are at most a pixel across, where the growth hardly matters).
-    """
-    p = polys
-    n = p.shape[1]
-    nxt = np.r_[1:n, 0]
-    prv = np.r_[n - 1, 0 : n - 1]
-    px, py = p[..., 0], p[..., 1]
-    ex, ey = px[:, nxt] - px, py[:, nxt] - py
-    area2 = np.sum(px * py[:, nxt] - px[:, nxt] * py, axis=1)
-    length = np.sqrt(ex * ex + ey * ey)
-    ok = (np.abs(area2) > 1e-9) & np.all(length > 1e-9, axis=1)
-    inv = np.where(area2 >= 0, 1.0, -1.0)[:, None] / np.maximum(length, 1e-9)
-    nx, ny = ey * inv, -ex * inv  # outward unit normals
-    c = nx * px + ny * py - (dx * np.abs(nx) + dy * np.abs(ny))
-    nx0, ny0, c0 = nx[:, prv], ny[:, prv], c[:, prv]
-    det = nx0 * ny - ny0 * nx
-    ok &= np.all(np.abs(det) > 1e-9, axis=1)
-    det = np.where(np.abs(det) > 1e-9, det, 1.0)
-    qx, qy = (c0 * ny - ny0 * c) / det, (nx0 * c - c0 * nx) / det
-    ok &= np.all((qx[:, nxt] - qx) * ex + (qy[:, nxt] - qy) * ey > 0, axis=1)  # no edge turned around
-    out = np.stack([qx, qy], axis=-1)
-    return np.where(ok[:, None, None], out, p)
-
-
-def _fixed_point(polys: Sequence[np.ndarray], origin: np.ndarray, ss: int, erode: bool = True) -> list[np.ndarray]:
-    """Float polygons -> OpenCV int32 points with 4 fractional bits; ``erode``: exact pixel-centre rule.
-
-    Polygons are processed in batches of equal vertex count, in their original order.
-    """
-    out: list[Optional[np.ndarray]] = [None] * len(polys)
-    groups: dict[int, list[int]] = {}
-    for i, p in enumerate(polys):
-        groups.setdefault(len(p), []).append(i)
-    for n, idx in groups.items():
-        # Continuous coordinate u (pixel j covers [j, j+1)) is OpenCV coordinate u - 0.5.
-        q = (np.stack([polys[i] for i in idx]) - origin) * ss - 0.5
-        if erode and ss > 1 and n >= 3:
-            q = _erode_convex(q, 0.5, 0.25)
-        q = np.round(q * 16.0).astype(np.int32)
-        for j, i in enumerate(idx):
-            out[i] = q[j]
-    return out  # type: ignore[return-value]
-
-
-def render_layer(
-    frame: np.ndarray,
-    polys: Sequence[np.ndarray],
-    colours: Sequence[np.ndarray] | np.ndarray,
-    shadow_polys: Sequence[np.ndarray] = (),
-    shadow_alpha: float = 0.0,
-    kernel: Optional[np.ndarray] = None,
-    texture: float = 0.0,
-    noise: Optional[np.ndarray] = None,
-    silhouette: Optional[Sequence[np.ndarray]] = None,
-) -> None:
-    """Composite polygons (frame pixel coordinates, painter's order) onto ``frame`` in place.
-
-    Coverage is computed by super-sampling a patch around the polygons and averaging it down, so edge
-    pixels get the exact fractional area. ``shadow_polys`` darken the frame by the fraction
-    ``shadow_alpha`` before the object is drawn. ``kernel`` (odd square, sums to 1) motion-blurs colour
-    and coverage together. ``texture`` scales ``noise`` (an int8 field of N(0, 32^2), at least
-    patch-sized, anchored to the object so its texture does not crawl) added inside the object.
-    ``silhouette``: convex polygons whose union is the outline of ``polys`` (an object's part hulls);
-    when given, only they need the exact fill rule, which is much cheaper than applying it to every face.
-    """
-    H, W = frame.shape[:2]
-    all_pts = list(polys) + list(shadow_polys)
-    if not all_pts:
-        return
-    stacked = np.concatenate(all_pts, axis=0)
-    pad = 1 + (kernel.shape[0] // 2 if kernel is not None else 0)
-    mn, mx = stacked.min(axis=0), stacked.max(axis=0)
-    x0 = max(int(math.floor(mn[0])) - pad, -pad)
-    y0 = max(int(math.floor(mn[1])) - pad, -pad)
-    x1 = min(int(math.ceil(mx[0])) + pad, W + pad)
-    y1 = min(int(math.ceil(mx[1])) + pad, H + pad)
-    cx0, cy0, cx1, cy1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
-    if cx0 >= cx1 or cy0 >= cy1:
-        return
-    pw, ph = x1 - x0, y1 - y0
-    ss = _supersample_for(pw, ph)
-    if ss == 1 and kernel is None:
-        _render_large(frame, polys, colours, shadow_polys, shadow_alpha, texture, noise, (cx0, cy0, cx1, cy1), (x0, y0))
-        return
-    # Without super-sampling (big patches, e.g. a bridge across the frame) OpenCV's own AA does the edges.
-    line = cv2.LINE_8 if ss > 1 else cv2.LINE_AA
-    origin = np.array([x0, y0], dtype=np.float64)
-    roi = frame[cy0:cy1, cx0:cx1]
-    sl = (slice(cy0 - y0, cy1 - y0), slice(cx0 - x0, cx1 - x0))
-    out = roi.astype(np.float32)
-
-    if len(shadow_polys) and shadow_alpha > 0:
-        sh = np.zeros((ph * ss, pw * ss), np.uint8)
-        for q in _fixed_point(shadow_polys, origin, ss, erode=False):  # one call each: multi-polygon fills are even-odd
-            cv2.fillPoly(sh, [q], 255, line, shift=4)
-        a = cv2.resize(sh, (pw, ph), interpolation=cv2.INTER_AREA) if ss > 1 else sh
-        out *= (1.0 - np.float32(shadow_alpha / 255.0) * a[sl].astype(np.float32))[..., None]
-
-    if len(polys):
-        cols = np.asarray(colours, np.float64)
-        if silhouette is not None and ss > 1:
-            # Faces as they come (their half-pixel growth is hidden under the next face), coverage
-            # from the exactly filled outline, and colour cut to that coverage (premultiplied).
-            rgba = np.zeros((ph * ss, pw * ss, 4), np.uint8)
-            for q, c in zip(_fixed_point(polys, origin, ss, erode=False), cols):
-                cv2.fillPoly(rgba, [q], (float(c[0]), float(c[1]), float(c[2]), 0.0), line, shift=4)
-            alpha = np.zeros((ph * ss, pw * ss), np.uint8)
-            for q in _fixed_point(silhouette, origin, ss):
-                cv2.fillPoly(alpha, [q], 255, line, shift=4)
-            rgba = cv2.bitwise_and(rgba, rgba, mask=alpha)
-            rgba[..., 3] = alpha
-        else:
-            # One RGBA canvas: each face is a single fill of (r, g, b, 255).
-            rgba = np.zeros((ph * ss, pw * ss, 4), np.uint8)
-            for q, c in zip(_fixed_point(polys, origin, ss), cols):
-                cv2.fillPoly(rgba, [q], (float(c[0]), float(c[1]), float(c[2]), 255.0), line, shift=4)
-        if ss > 1:
-            rgba = cv2.resize(rgba, (pw, ph), interpolation=cv2.INTER_AREA)
-        patch = rgba.astype(np.float32)
-        col_f = patch[..., :3]
-        a = patch[..., 3] * np.float32(1.0 / 255.0)
-        if texture > 0 and noise is not None and noise.shape[0] >= ph and noise.shape[1] >= pw:
-            # Luminance texture (one noise channel on all three): colour speckle looks like sensor noise.
-            col_f += np.float32(texture / 32.0) * noise[:ph, :pw, :1].astype(np.float32) * a[..., None]
-        if kernel is not None:
-            col_f = cv2.filter2D(col_f, -1, kernel, borderType=cv2.BORDER_CONSTANT)
-            a = cv2.filter2D(a, -1, kernel, borderType=cv2.BORDER_CONSTANT)
-        col_f, a = col_f[sl], a[sl]
-        out = out * (1.0 - a)[..., None] + col_f
-    np.clip(out, 0, 255, out=out)
-    roi[...] = (out + 0.5).astype(np.uint8)
-
-
-def _render_large(
-    frame: np.ndarray,
-    polys,
-    colours,
-    shadow_polys,
-    shadow_alpha: float,
-    texture: float,
-    noise: Optional[np.ndarray],
-    clip: tuple[int, int, int, int],
-    patch_origin: tuple[int, int],
-) -> None:
-    """Big opaque layers (a bridge across the frame, a tree crown): draw straight into the frame.
-
-    OpenCV's anti-aliased fill blends edges with what is underneath, which is the same compositing as
-    the super-sampled path for opaque shapes, at a fraction of the cost of float arithmetic on the
-    whole frame.
-    """
-    cx0, cy0, cx1, cy1 = clip
-    roi = frame[cy0:cy1, cx0:cx1]
-    origin = np.array([cx0, cy0], np.float64)
-    if len(shadow_polys) and shadow_alpha > 0:
-        m = np.zeros(roi.shape[:2], np.uint8)
-        for q in _fixed_point(shadow_polys, origin, 1, erode=False):
-            cv2.fillPoly(m, [q], 255, cv2.LINE_AA, shift=4)
-        dark = cv2.convertScaleAbs(roi, alpha=1.0 - shadow_alpha)
-        w2 = m.astype(np.float32)
-        roi[...] = cv2.blendLinear(roi, dark, 255.0 - w2, w2)
-    if not len(polys):
-        return
-    fixed = _fixed_point(polys, origin, 1)
-    for q, c in zip(fixed, np.asarray(colours, np.float64)):
-        cv2.fillPoly(roi, [q], (float(c[0]), float(c[1]), float(c[2])), cv2.LINE_AA, shift=4)
-    if texture > 0 and noise is not None:
-        ox, oy = cx0 - patch_origin[0], cy0 - patch_origin[1]
-        nz = noise[oy : oy + roi.shape[0], ox : ox + roi.shape[1]]
-        if nz.shape[:2] == roi.shape[:2]:
-            m = np.zeros(roi.shape[:2], np.uint8)
-            for q in fixed:
-                cv2.fillPoly(m, [q], 255, cv2.LINE_8, shift=4)
-            lum = cv2.merge([np.ascontiguousarray(nz[..., 0])] * 3)  # luminance texture, as above
-            textured = cv2.addWeighted(roi, 1.0, lum, texture / 32.0, 0.0, dtype=cv2.CV_8U)
-            cv2.copyTo(textured, m, roi)
-
-
-def clip_convex_polygon(poly: np.ndarray, x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
-    """Sutherland-Hodgman clip of a convex polygon (n,2) to the rectangle ``[x0,x1] x [y0,y1]``."""
-    pts = [tuple(p) for p in poly]
-    for axis, bound, keep_greater in ((0, x0, True), (0, x1, False), (1, y0, True), (1, y1, False)):
-        if not pts:
-            break
-        res = []
-        for i, cur in enumerate(pts):
-            prev = pts[i - 1]
-            cin = cur[axis] >= bound if keep_greater else cur[axis] <= bound
-            pin = prev[axis] >= bound if keep_greater else prev[axis] <= bound
-            if cin != pin:
-                t = (bound - prev[axis]) / (cur[axis] - prev[axis])
-                res.append((prev[0] + t * (cur[0] - prev[0]), prev[1] + t * (cur[1] - prev[1])))
-            if cin:
-                res.append(cur)
-        pts = res
-    return np.array(pts, dtype=np.float64).reshape(-1, 2)
