@@ -17,7 +17,6 @@ FUNCTION_LINES = 80
 # module (relative to the package) -> cap on its line count; each is a known split still to do
 MODULE_CAPS = {
     "data/backgrounds.py": 820,
-    "data/synthetic.py": 1700,  # plan / render / objects / cache in one file
     "data/warp_pairs.py": 730,
     "eval/report.py": 830,
     "track/classifier.py": 800,
@@ -27,8 +26,6 @@ MODULE_CAPS = {
 
 # "module:function" -> cap on its length in lines
 FUNCTION_CAPS = {
-    "data/synthetic.py:__init__": 160,
-    "data/synthetic.py:_add_distractor": 95,
     "data/warp_pairs.py:__init__": 140,
     "demo.py:run_demo": 85,
     "eval/report.py:_tables": 125,
