@@ -174,3 +174,53 @@ def test_pop_clear_and_repr():
     assert "demo" in repr(c) and "1/3" in repr(c)
     c.clear()
     assert len(c) == 0
+
+
+# --------------------------------------------------------------------------------------------------
+# the data package's caches
+# --------------------------------------------------------------------------------------------------
+def test_generator_backgrounds_are_bounded_by_COMET_SYNTH_CACHE(monkeypatch):
+    from comet_tracker.data import synth_background
+    from comet_tracker.data.synthetic import SynthConfig, make_sequence
+
+    cfg = SynthConfig.clean(width=96, height=64, frames=2, scene_weights={"flat": 1.0}, class_weights={"car": 1.0})
+    monkeypatch.setenv("COMET_SYNTH_CACHE", "1")
+    cache = synth_background._cache
+    assert cache.max_size == 1
+    a, b = make_sequence(cfg, 1), make_sequence(cfg, 2)
+    first = a.frame(0)
+    key_a = a.extra["render"].plan.cache_key
+    assert cache.keys() == [key_a]
+    background = a.extra["render"].background()
+    assert a.extra["render"].background() is background  # built once, then served from the cache
+    b.frame(0)
+    assert len(cache) == 1 and key_a not in cache  # the bound evicted a's background
+    assert (a.frame(0) == first).all()  # rebuilt the same
+
+
+def test_load_image_is_cached_until_the_file_changes(tmp_path):
+    import os
+
+    import cv2
+    import numpy as np
+
+    from comet_tracker.data import backgrounds as bg
+
+    path = tmp_path / "ground.png"
+    cv2.imwrite(str(path), np.full((8, 8, 3), 10, np.uint8))
+    one = bg.load_image(path)
+    assert bg.load_image(path) is one and not one.flags.writeable
+    cv2.imwrite(str(path), np.full((8, 8, 3), 200, np.uint8))
+    st = path.stat()
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # a new modification time
+    two = bg.load_image(path)
+    assert two is not one and int(two[0, 0, 0]) == 200
+
+
+def test_noise_fields_are_shared_and_read_only():
+    from comet_tracker.data import backgrounds as bg
+
+    f = bg.noise_field(20, 30)
+    assert bg.noise_field(20, 30) is f and f.shape == (20, 30, 3) and not f.flags.writeable
+    s = bg.smooth_noise_field(20, 30, 1.5)
+    assert bg.smooth_noise_field(20, 30, 1.5) is s and s.dtype == f.dtype

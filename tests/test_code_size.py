@@ -16,7 +16,7 @@ FUNCTION_LINES = 80
 
 # module (relative to the package) -> cap on its line count; each is a known split still to do
 MODULE_CAPS = {
-    "data/backgrounds.py": 820,
+    "data/backgrounds.py": 800,
     "data/warp_pairs.py": 730,
     "eval/report.py": 830,
     "track/classifier.py": 800,

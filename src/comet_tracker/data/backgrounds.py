@@ -20,14 +20,13 @@ from __future__ import annotations
 import importlib.util
 import math
 import os
-import threading
-from functools import lru_cache
 from pathlib import Path
 from typing import Iterable, Optional, Sequence
 
 import cv2
 import numpy as np
 
+from ..caches import BoundedCache
 from .sequence import read_image
 
 __all__ = [
@@ -169,11 +168,12 @@ def video_paths() -> list[Path]:
     return _existing(opencv_data_dir(), OPENCV_VIDEO_NAMES)
 
 
-_cache_lock = threading.Lock()
+# Decoded files are keyed on their path and modification time, so an edited file is read again.
+_images: BoundedCache[tuple[str, float], np.ndarray] = BoundedCache(64, name="background images")
+_video_stills: BoundedCache[tuple[str, int, int], tuple[np.ndarray, ...]] = BoundedCache(8, name="video stills")
 
 
-@lru_cache(maxsize=64)
-def _load_image_cached(path: str, mtime: float) -> np.ndarray:
+def _read_image(path: str) -> np.ndarray:
     img = read_image(path)
     img.setflags(write=False)
     return img
@@ -184,12 +184,10 @@ def load_image(path: str | Path) -> np.ndarray:
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"background image not found: {p}")
-    with _cache_lock:
-        return _load_image_cached(str(p), p.stat().st_mtime)
+    return _images.get_or_create((str(p), p.stat().st_mtime), lambda: _read_image(str(p)))
 
 
-@lru_cache(maxsize=8)
-def _video_frames_cached(path: str, count: int, step: int) -> tuple[np.ndarray, ...]:
+def _read_video_frames(path: str, count: int, step: int) -> tuple[np.ndarray, ...]:
     cap = cv2.VideoCapture(path)
     frames: list[np.ndarray] = []
     try:
@@ -220,8 +218,8 @@ def load_video_frames(path: str | Path, count: int = 10, step: int = 25) -> tupl
         raise FileNotFoundError(f"video not found: {p}")
     if count < 1 or step < 1:
         raise ValueError(f"load_video_frames: count and step must be >= 1, got {count}, {step}")
-    with _cache_lock:
-        frames = _video_frames_cached(str(p), int(count), int(step))
+    key = (str(p), int(count), int(step))
+    frames = _video_stills.get_or_create(key, lambda: _read_video_frames(*key))
     if not frames:
         raise ValueError(f"could not decode any frame of video: {p}")
     return frames
@@ -286,7 +284,8 @@ def fractal_noise(
     return out * np.float32(1.0 / math.sqrt(total))
 
 
-_noise_fields: dict[tuple[int, int, int], np.ndarray] = {}
+# Both kinds of field share one cache: (height, width, key) and (height, width, 1000 + 10 sigma).
+_noise_fields: BoundedCache[tuple[int, int, int], np.ndarray] = BoundedCache(16, name="noise fields")
 
 
 def noise_field(height: int, width: int, key: int = 0) -> np.ndarray:
@@ -296,32 +295,28 @@ def noise_field(height: int, width: int, key: int = 0) -> np.ndarray:
     fresh Gaussian samples per frame and just as unstructured at these scales.
     """
     k = (int(height), int(width), int(key))
-    with _cache_lock:
-        f = _noise_fields.get(k)
-        if f is None:
-            rng = np.random.default_rng(0x5EED + key)
-            f = np.clip(rng.standard_normal((k[0], k[1], 3), dtype=np.float32) * 32.0, -127, 127).astype(np.int8)
-            f.setflags(write=False)
-            if len(_noise_fields) > 6:
-                _noise_fields.pop(next(iter(_noise_fields)))
-            _noise_fields[k] = f
-    return f
+
+    def make() -> np.ndarray:
+        rng = np.random.default_rng(0x5EED + key)
+        f = np.clip(rng.standard_normal((k[0], k[1], 3), dtype=np.float32) * 32.0, -127, 127).astype(np.int8)
+        f.setflags(write=False)
+        return f
+
+    return _noise_fields.get_or_create(k, make)
 
 
 def smooth_noise_field(height: int, width: int, sigma: float = 2.0) -> np.ndarray:
     """Like :func:`noise_field` but low-passed (blob size ~``sigma`` px) and renormalised: foam, streaks."""
-    k = (int(height), int(width), 1000 + int(round(sigma * 10)))
-    with _cache_lock:
-        f = _noise_fields.get(k)
-    if f is None:
+
+    def make() -> np.ndarray:
         base = noise_field(height, width, key=1).astype(np.float32)
         sm = cv2.GaussianBlur(base, (0, 0), sigma)
         sm *= 32.0 / max(float(sm.std()), 1e-6)
         f = np.clip(sm, -127, 127).astype(np.int8)
         f.setflags(write=False)
-        with _cache_lock:
-            _noise_fields[k] = f
-    return f
+        return f
+
+    return _noise_fields.get_or_create((int(height), int(width), 1000 + int(round(sigma * 10))), make)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -34,11 +34,13 @@ from typing import Any, Optional, Sequence as Seq
 import cv2
 import numpy as np
 
+from ..caches import BoundedCache
 from ..config import ConfigError
 from . import backgrounds as bg
 from .generated import as_config, check_load_arguments, named_sequences, split_seed
 from .sequence import Sequence
-from .synth_objects import clip_convex_polygon, make_model, project_vertices, render_layer, shade_colours, visible_faces
+from .synth_objects import make_model, project_vertices, shade_colours, visible_faces
+from .synth_raster import clip_convex_polygon, render_layer
 
 __all__ = ["WarpPairConfig", "load", "make_sequence", "image_sources", "SOURCE_KINDS"]
 
@@ -172,15 +174,16 @@ def image_sources(config: WarpPairConfig) -> list[_Source]:
     return out
 
 
-_PROCEDURAL_POOL = 24
-_procedural_cache: dict[int, np.ndarray] = {}
+_PROCEDURAL_POOL = 24  # procedural scenes drawn from (all of them stay cached)
+_procedural_sources: BoundedCache[int, np.ndarray] = BoundedCache(_PROCEDURAL_POOL, name="procedural warp sources")
 
 
 def _procedural_source(index: int) -> np.ndarray:
-    """Aerial ground with a scattering of drawn vehicles, people and boats (the offline fallback)."""
-    hit = _procedural_cache.get(index)
-    if hit is not None:
-        return hit
+    """Aerial ground with a scattering of drawn vehicles, people and boats (the offline fallback), cached."""
+    return _procedural_sources.get_or_create(index, lambda: _draw_procedural_source(index))
+
+
+def _draw_procedural_source(index: int) -> np.ndarray:
     rng = np.random.default_rng(np.random.SeedSequence([index, 0xA11]))
     kind = ("rural", "urban", "park", "water")[index % 4]
     w, h = 640, 480
@@ -199,9 +202,6 @@ def _procedural_source(index: int) -> np.ndarray:
         cols = shade_colours(model, heading, sun, 0.55)[vis]
         render_layer(img, polys, cols)
     img.setflags(write=False)
-    if len(_procedural_cache) >= _PROCEDURAL_POOL:
-        _procedural_cache.pop(next(iter(_procedural_cache)))
-    _procedural_cache[index] = img
     return img
 
 
@@ -214,22 +214,23 @@ def _source_image(src: _Source) -> np.ndarray:
     return bg.load_image(src.path)
 
 
-_integral_cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+# keyed on the whole source and the image shape (two photos may share a file name)
+_integral_images: BoundedCache[tuple, tuple[np.ndarray, np.ndarray]] = BoundedCache(
+    64, name="warp-pair integral images"
+)
 
 
 def _integrals(src: _Source, img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Integral images of gradient magnitude and of RGB: texture and contrast of any box in O(1)."""
-    hit = _integral_cache.get(src.name)
-    if hit is not None and hit[0].shape[:2] == (img.shape[0] + 1, img.shape[1] + 1):
-        return hit
+    """Integral images of gradient magnitude and of RGB: texture and contrast of any box in O(1); cached."""
+    return _integral_images.get_or_create((src, img.shape), lambda: _make_integrals(img))
+
+
+def _make_integrals(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     gray = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY).astype(np.float32)
     gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)
     grad = cv2.integral(np.sqrt(gx * gx + gy * gy), sdepth=cv2.CV_64F)
     rgb = cv2.integral(img, sdepth=cv2.CV_64F)
-    if len(_integral_cache) > 64:
-        _integral_cache.pop(next(iter(_integral_cache)))
-    _integral_cache[src.name] = (grad, rgb)
     return grad, rgb
 
 
