@@ -144,7 +144,7 @@ def test_trackers_of_one_process_share_one_backbone_runner(tmp_path):
     import gc
 
     from comet_tracker import load_tracker
-    from comet_tracker.track import tracker as tracker_mod
+    from comet_tracker.track import loading
 
     a = load_tracker("comet-lite0", use_iou_net=False, backbone_backend="torch")
     b = load_tracker("comet-lite0", use_iou_net=False, backbone_backend="torch")
@@ -158,7 +158,7 @@ def test_trackers_of_one_process_share_one_backbone_runner(tmp_path):
     import weakref
 
     shared = weakref.ref(a.backbone)
-    assert shared() in tracker_mod._SHARED_RUNNERS.values()
+    assert shared() in loading._SHARED_RUNNERS.values()
     del a, b
     gc.collect()
     assert shared() is None  # freed with its last tracker (c's runner is the most recent one)

@@ -319,15 +319,15 @@ def test_fast_tracker_follows_the_reference_tracker(lite0):
     net = random_net("comet", seed=4)
     ref = Tracker(lite0, net, light_config(overlap_stages=False, closed_form_box_gradients=False, head_backend="torch"))
     fast = Tracker(lite0, net, light_config())
-    assert fast._test_stream.backend == "onnx" and ref._box_head is None
+    assert fast._test_stream.backend == "onnx" and ref.state is None
     ref.initialize(frames[0], box)
     fast.initialize(frames[0], box)
-    assert fast._box_head is not None and ref._box_head is None
+    assert fast.state.box_head is not None and ref.state.box_head is None
     for a, b in zip(ref.modulation, fast.modulation):
         assert float((a - b).abs().max()) <= 1e-5 * max(1.0, float(a.abs().max()))
     kind = fast.config.cle_objective
     for f in frames[1:4]:
-        T = fast._crop_transform()
+        T = fast.state.search_transform()
         with torch.no_grad():
             feats = fast.backbone(fast._to_tensor(sample_crop(f, T)[None]))
         want = ref._test_features(feats)
@@ -338,7 +338,7 @@ def test_fast_tracker_follows_the_reference_tracker(lite0):
         init = np.concatenate([fast.pos - fast.target_sz / 2.0, fast.target_sz])
         boxes = jitter_boxes(torch.tensor(T.box_to_crop(init), dtype=torch.float32), 10, 0.1, 0.5, torch.Generator().manual_seed(0))
         iou, cle, g_iou, g_cle = autograd_reference(ref.head, ref.modulation, want, boxes, kind)
-        r = fast._box_head.bind(got).value_and_box_grad(boxes, cle_kind=kind)
+        r = fast.state.box_head.bind(got).value_and_box_grad(boxes, cle_kind=kind)
         assert float(g_iou.abs().max()) > 0
         assert rel(r.iou, iou) < 1e-3 and rel(r.g_iou, g_iou) < 1e-3
         assert rel(r.cle, cle) < 1e-3 and rel(r.g_cle, g_cle) < 1e-3
@@ -417,7 +417,7 @@ def test_filter_update_delay_scores_with_the_filter_trained_d_frames_earlier(lit
     used = {}
     for k, f in enumerate(frames[1:], start=2):
         tr.track(f)
-        used[k] = tr._score_filter
+        used[k] = tr.state.score_filter
         tr.flush()  # the update of frame k (and all before it) has run
         after[k] = tr.classifier.filter
     tr.close()
@@ -442,7 +442,7 @@ def test_reinitialising_with_classifier_updates_in_flight_starts_clean(lite0):
     used.initialize(frames[0], box)
     for f in frames[1:]:
         used.track(f)
-    assert used._pending or used._deferred is not None
+    assert used._scheduler.pending or used._scheduler.deferred is not None
     fresh = Tracker(lite0, net, cfg)
     for tr in (used, fresh):
         tr.initialize(other[0], obox)
@@ -475,7 +475,7 @@ def test_delayed_filter_updates_run_on_a_low_priority_thread(lite0):
 
     def nice_of_training_thread(delay):
         tr = Tracker(lite0, random_net("comet", seed=2), light_config(head_backend="torch", filter_update_delay=delay))
-        fut = tr._submit(lambda: os.getpriority(os.PRIO_PROCESS, threading.get_native_id()), training=True)
+        fut = tr._scheduler.submit(lambda: os.getpriority(os.PRIO_PROCESS, threading.get_native_id()), training=True)
         value = fut.result()
         tr.close()
         return value

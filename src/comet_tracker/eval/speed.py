@@ -435,7 +435,7 @@ def run_bench(
             "backbone": f"{tracker.backbone.spec.name} via {getattr(tracker.backbone, 'backend', 'torch')}"
             f" ({getattr(tracker.backbone, 'threads', '?')} intra-op threads)",
             "head_test_stream": getattr(tracker._test_stream, "backend", "none"),
-            "closed_form_box_gradients": bool(cfg.closed_form_box_gradients and tracker._box_head is not None),
+            "closed_form_box_gradients": bool(cfg.closed_form_box_gradients and getattr(tracker.state, "box_head", None) is not None),
             "overlap_stages": bool(cfg.overlap_stages),
             "small_op_threads": cfg.small_op_threads,
             "refinement": f"N={cfg.num_refinement_boxes} boxes, n={cfg.box_refinement_iter} iterations, top-K={cfg.iounet_k}",

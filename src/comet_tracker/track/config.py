@@ -240,7 +240,7 @@ class TrackerConfig:
     Runtime (how the same computation is executed; none changes the algorithm)
         backbone_backend: ``"auto"`` (ONNX Runtime on CPU when it works), ``"onnx"`` or ``"torch"``.
         backbone_threads: ONNX Runtime intra-op threads of the backbone (``None``: the usable cores,
-            at most 4 and at most torch's thread count; see ``tracker.default_backbone_threads``).
+            at most 4 and at most torch's thread count; see ``scheduling.default_backbone_threads``).
         backbone_max_batch: run the first frame's augmented crops through the backbone in chunks of
             this many (``None``: one batch). ONNX Runtime keeps the memory of the largest batch it
             ran for the session's life: one batch of ~30 crops pins ~600 MB, chunks of 2 ~25 MB, for

@@ -33,6 +33,11 @@ exactly the sequential one; ``filter_update_delay`` lets it run on through later
 lowest CPU priority). Torch ops release the GIL and so do ONNX Runtime and OpenCV, so on two cores
 the stages really overlap.
 
+This module keeps the algorithm. Around it: :mod:`.sequence_state` (``Tracker.state``, everything
+``initialize`` sets and ``track`` updates), :mod:`.loading` (``load_tracker``'s files and config
+layers, the shared backbone runners, the head's test-stream runtime), :mod:`.scheduling` (thread
+counts, the worker threads and the queue of classifier updates) and :mod:`.timing` (``StageTimings``).
+
 One continuous box convention everywhere (``geometry.CropTransform``): the crop is centred exactly
 on the target centre ``x + w/2``; there is no ``(w-1)/2`` and no integer rounding of positions.
 The reported box is always finite, inside the image and at least 1 x 1 pixel.
@@ -41,39 +46,37 @@ from __future__ import annotations
 
 import math
 import os
-import sys
-import threading
-import time
-import weakref
-from collections import deque
-from concurrent.futures import Future, ThreadPoolExecutor
-from contextlib import contextmanager
-from pathlib import Path
-from typing import Any, Callable, Iterator, Mapping, Optional, Union
+from concurrent.futures import Future
+from typing import Any, Callable, Mapping, Optional, Union
 
 import cv2
 import numpy as np
 import torch
 from torch import Tensor
 
-from ..config import ConfigError
 from ..data.sequence import to_rgb
 from ..devices import resolve_device
 from ..geometry import CropTransform, as_box, sample_crop
 from ..protocol import TrackOutput
-from .camera_motion import CameraMotionEstimator, MotionEstimate, apply_motion
+from .camera_motion import CameraMotionEstimator, apply_motion
 from .classifier import Localization, OnlineClassifier, augmented_crops
-from .config import TrackerConfig, round_crop_size, tracker_config_from_dict
+from .config import TrackerConfig, round_crop_size
+from .loading import backbone_runner, check_overrides, head_test_stream, load_model
 from .refine import RefineResult, jitter_boxes, refine_boxes
+from .scheduling import StageScheduler, UpdateArgs, default_backbone_threads, frame_threads, torch_threads
+from .sequence_state import SequenceState
 from .state_model import (
     StateEvidence, outside_share, patch_correlation, state_features, state_of_probability, state_probability,
 )
+from .timing import StageTimings
 
 __all__ = [
     "TrackOutput",
     "Tracker",
+    "SequenceState",
     "StageTimings",
     "load_tracker",
+    "check_overrides",
     "resolve_device",
     "default_backbone_threads",
     "STATE_OF_FLAG",
@@ -86,186 +89,6 @@ PathLike = Union[str, "os.PathLike[str]"]
 
 #: Classifier flag -> public tracker state.
 STATE_OF_FLAG = {"normal": "tracked", "hard_negative": "tracked", "uncertain": "uncertain", "not_found": "lost"}
-
-
-class StageTimings:
-    """Cumulative wall time per tracking stage, for benchmarks (``Tracker.timings``).
-
-    Wall time (``seconds``) and process CPU time (``cpu_seconds``, all threads) are both kept: on a
-    shared machine the CPU time per frame is the steadier measure of the work done.
-
-    Stages of :meth:`Tracker.track`: ``crop`` (search-region extraction and upload), ``backbone``,
-    ``classifier`` (scoring, localisation, memory update and filter CG), ``refinement`` (the head's
-    test features and Algorithm 2) and ``other`` (the rest of the frame). :meth:`Tracker.initialize`
-    is timed separately (``init_seconds`` and ``init_stages``). On CUDA the device is synchronised at
-    stage boundaries so the split is real.
-
-    With ``overlap_stages`` some work runs on a worker thread: wall times are then those of the
-    calling thread (waiting for the worker counts in the stage that waits), and process CPU time is
-    charged to whichever stage the calling thread is in meanwhile. The per-frame totals stay exact;
-    for a clean per-stage CPU split, time with ``overlap_stages=False``.
-    """
-
-    STAGES = ("crop", "backbone", "classifier", "refinement", "other")
-
-    def __init__(self, device: torch.device | None = None) -> None:
-        self._sync = device is not None and device.type == "cuda"
-        self.reset()
-
-    def reset(self) -> None:
-        """Zero every counter."""
-        self.seconds: dict[str, float] = {s: 0.0 for s in self.STAGES}
-        self.cpu_seconds: dict[str, float] = {s: 0.0 for s in self.STAGES}
-        self.frames = 0
-        self.total_seconds = 0.0
-        self.total_cpu_seconds = 0.0
-        self.worker_cpu_seconds = 0.0  # CPU of the tasks run on the worker thread (overlap_stages)
-        self.init_seconds = 0.0
-        self.init_stages: dict[str, float] = {}
-        self.initializations = 0
-
-    def _now(self) -> float:
-        if self._sync:
-            torch.cuda.synchronize()
-        return time.perf_counter()
-
-    @contextmanager
-    def stage(self, name: str, table: Optional[dict[str, float]] = None) -> Iterator[None]:
-        t0 = self._now()
-        c0 = time.process_time()
-        try:
-            yield
-        finally:
-            target = self.seconds if table is None else table
-            target[name] = target.get(name, 0.0) + self._now() - t0
-            if table is None:
-                self.cpu_seconds[name] += time.process_time() - c0
-
-    def staged_seconds(self, cpu: bool = False) -> float:
-        """Seconds (wall, or CPU with ``cpu``) spent in the explicitly timed stages (all but ``other``)."""
-        table = self.cpu_seconds if cpu else self.seconds
-        return sum(v for k, v in table.items() if k != "other")
-
-    def summary(self) -> dict[str, Any]:
-        """Per-frame milliseconds, shares of the frame time, and frames per second of ``track``."""
-        n = max(self.frames, 1)
-        total = self.total_seconds
-        return {
-            "frames": self.frames,
-            "fps": self.frames / total if total > 0 else float("nan"),
-            "ms_per_frame": 1000.0 * total / n,
-            "cpu_ms_per_frame": 1000.0 * self.total_cpu_seconds / n,
-            "worker_cpu_ms_per_frame": 1000.0 * self.worker_cpu_seconds / n,
-            "ms": {k: 1000.0 * v / n for k, v in self.seconds.items()},
-            "cpu_ms": {k: 1000.0 * v / n for k, v in self.cpu_seconds.items()},
-            "share": {k: (v / total if total > 0 else float("nan")) for k, v in self.seconds.items()},
-            "init_ms": 1000.0 * self.init_seconds / max(self.initializations, 1),
-            "init_stages_ms": {k: 1000.0 * v / max(self.initializations, 1) for k, v in self.init_stages.items()},
-        }
-
-
-@contextmanager
-def _torch_threads(n: Optional[int]) -> Iterator[None]:
-    """Run a block with ``n`` torch intra-op threads (``None``: unchanged), restoring the setting."""
-    before = torch.get_num_threads()
-    if n is None or n == before:
-        yield
-        return
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
-
-
-def _lower_thread_priority() -> None:
-    """Give the calling thread the lowest CPU priority (Linux: per-thread nice 19; elsewhere a no-op).
-
-    The classifier's training thread runs the filter CG, which is only needed ``filter_update_delay``
-    frames later: at low priority it takes the cycles the frame's single-threaded stages leave idle
-    instead of slowing the two-threaded backbone pass. Results do not depend on it (only timing).
-    """
-    if not sys.platform.startswith("linux"):
-        return
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
-    except (AttributeError, OSError):  # pragma: no cover - restricted sandboxes
-        pass
-
-
-def fixed_crop_size(cfg: TrackerConfig, max_stride: int) -> Optional[int]:
-    """The search crop's side when it does not depend on the target (min = max sample size), else None."""
-    if cfg.min_image_sample_size == cfg.max_image_sample_size:
-        return round_crop_size(math.sqrt(cfg.max_image_sample_size), max_stride, cfg.feature_size_odd)
-    return None
-
-
-def _backbone_threads(cfg: TrackerConfig) -> int:
-    return cfg.backbone_threads if cfg.backbone_threads is not None else default_backbone_threads()
-
-
-def backbone_runner(backbone: Any, cfg: TrackerConfig, device: torch.device) -> Any:
-    """``backbone`` (a :class:`FrozenBackbone`) on ``device`` wrapped in a runner with ``cfg``'s
-    backend, threads and batch chunking (the exported size is the fixed crop size, if any)."""
-    from ..models.backbone_runtime import BackboneRunner
-
-    size = fixed_crop_size(cfg, int(max(backbone.spec.strides.values())))
-    return BackboneRunner(backbone.to(device), backend=cfg.backbone_backend, threads=_backbone_threads(cfg),
-                          input_size=size, max_batch=cfg.backbone_max_batch)
-
-
-# Backbone runners shared by the trackers of one process, while any of them is alive (load_tracker).
-_SHARED_RUNNERS: "weakref.WeakValueDictionary[tuple, Any]" = weakref.WeakValueDictionary()
-_SHARED_LOCK = threading.Lock()
-# ... and the most recently requested one, kept alive between trackers: a benchmark builds one tracker
-# per sequence, one after the other, and must not rebuild the backbone's sessions for every sequence.
-_LAST_RUNNER: Any = None
-
-
-def shared_backbone_runner(name: str, weights: Any, cfg: TrackerConfig, device: torch.device) -> Any:
-    """One backbone runner per (backbone, weights, device and runtime settings) in this process.
-
-    The backbone is frozen, so every tracker can run the same module and the same ONNX Runtime
-    sessions (which are thread-safe); a second tracker then costs its own state only, not another
-    copy of the backbone, its exported graphs and their memory arenas. Weights given as anything
-    but a file path or ``"bundled"`` are not shared. The runner is freed with its last tracker, unless
-    it is the most recently requested one, which stays for the next tracker (one per sequence in
-    ``eval``: the sessions are built once per process, not once per sequence).
-    """
-    from ..models.backbones import build_backbone
-
-    if weights is None or isinstance(weights, str) or isinstance(weights, os.PathLike):
-        wkey = "bundled" if weights in (None, "bundled") else str(Path(weights).expanduser().resolve())
-        key = (name, wkey, str(device), cfg.backbone_backend, _backbone_threads(cfg), cfg.backbone_max_batch,
-               cfg.min_image_sample_size, cfg.max_image_sample_size, cfg.feature_size_odd)
-    else:
-        key = None
-    global _LAST_RUNNER
-    with _SHARED_LOCK:
-        runner = _SHARED_RUNNERS.get(key) if key is not None else None
-        if runner is None:
-            runner = backbone_runner(build_backbone(name, weights=weights), cfg, device)
-            if key is not None:
-                _SHARED_RUNNERS[key] = runner
-        if key is not None:
-            _LAST_RUNNER = runner
-    return runner
-
-
-def default_backbone_threads() -> int:
-    """ONNX Runtime threads for the backbone when ``backbone_threads`` is unset.
-
-    The usable cores, at most 4 (a single 288 x 288 crop gives each extra thread less work to
-    split) and no more than torch's thread count (so a caller that limits torch -- ``eval
-    --threads``, parallel workers -- limits the backbone too). On a 2-core machine 2 threads
-    shorten the calling thread's critical path (the backbone is its longest stage) at no extra
-    total CPU, which is the frame time on an idle machine (``comet-tracker bench --threads`` compares).
-    """
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        cores = os.cpu_count() or 1
-    return max(1, min(4, cores, torch.get_num_threads()))
 
 
 def _tree_mean0(x: Any) -> Any:
@@ -376,6 +199,18 @@ def clamp_to_image(box: np.ndarray, width: int, height: int) -> np.ndarray:
     return np.array([x1, y1, x2 - x1, y2 - y1], dtype=np.float64)
 
 
+def _state_field(name: str) -> property:
+    """A read-only ``Tracker`` attribute for the per-sequence value ``state.<name>`` (``AttributeError``
+    before the first ``initialize``)."""
+
+    def get(self: "Tracker") -> Any:
+        if self.state is None:
+            raise AttributeError(f"Tracker.{name}: no sequence yet; call initialize(image, box) first")
+        return getattr(self.state, name)
+
+    return property(get, doc=f"``state.{name}`` (read-only; see :class:`SequenceState`).")
+
+
 class Tracker:
     """COMET / ATOM single-object tracker (see the module docstring).
 
@@ -432,80 +267,34 @@ class Tracker:
             head = head.to(self.device).eval()
             head.requires_grad_(False)  # refinement needs gradients w.r.t. boxes only
         self.head = head if cfg.use_iou_net else None
-        self._test_stream: Any = None
-        if self.head is not None:
-            from ..models.head_runtime import TestFeatureRunner
-
-            backend = cfg.head_backend
-            if backend == "auto" and self.device.type != "cpu":
-                backend = "torch"  # ONNX Runtime's CPU build; the head already runs where it is
-            self._test_stream = TestFeatureRunner(self.head, backend=backend, threads=1)
-        self._box_head: Any = None  # closed-form refinement predictor, per sequence (initialize)
-        self._pool: Optional[ThreadPoolExecutor] = None  # the head's test stream
-        self._train_pool: Optional[ThreadPoolExecutor] = None  # memory updates and filter CG, in order
-        self._cpu_lock = threading.Lock()
-        # the previous frame's memory update and filter CG, run at the start of the next (overlap_stages)
-        self._deferred: Optional[tuple[Optional[Tensor], tuple[float, float], bool, int]] = None
-        # classifier updates in flight or done, oldest first: (frame whose scoring first uses the
-        # resulting filter, future of that filter); see ``filter_update_delay``
-        self._pending: deque[tuple[int, Future]] = deque()
-        self._score_filter: Optional[Tensor] = None  # the filter this frame is scored with
+        self._test_stream: Any = head_test_stream(self.head, cfg, self.device) if self.head is not None else None
         self.timings = StageTimings(self.device)
+        self._scheduler = StageScheduler(cfg, self.timings)  # worker threads and queued classifier updates
         self.debug_info: dict[str, Any] = {}
-        self._redetect_template: Optional[np.ndarray] = None  # the first frame's target, grey (redetection)
-        self._recent_template: Optional[np.ndarray] = None  # the latest confidently tracked look of it
-        self.image_wh: tuple[int, int] = (0, 0)  # the sequence's frame size (width, height), set by initialize
-        self._camera_motion: Optional[CameraMotionEstimator] = None  # camera_motion_compensation
-        self.camera_motion: Optional[MotionEstimate] = None  # the last frame's accepted estimate
-        self._virtual_pos: Optional[np.ndarray] = None  # a lost target's position beyond the frame edge
-        self._initialized = False
+        self.state: Optional[SequenceState] = None  # the sequence being tracked, set by initialize
+
+    # The per-sequence values, read-only, as the tracker's attributes (``tracker.pos`` is ``tracker.state.pos``).
+    pos = _state_field("pos")
+    target_sz = _state_field("target_sz")
+    target_scale = _state_field("target_scale")
+    base_target_sz = _state_field("base_target_sz")
+    crop_size = _state_field("crop_size")
+    min_scale_factor = _state_field("min_scale_factor")
+    max_scale_factor = _state_field("max_scale_factor")
+    image_wh = _state_field("image_wh")
+    frame_num = _state_field("frame_num")
+    classifier = _state_field("classifier")
+    modulation = _state_field("modulation")
+    velocity = _state_field("velocity")
+    lost_frames = _state_field("lost_frames")
+    last_score = _state_field("last_score")
+    camera_motion = _state_field("camera_motion")
+    state_features = _state_field("state_features")
 
     # ------------------------------------------------------------------ worker threads
-    def _submit(self, fn: Callable[..., Any], *args: Any, training: bool = False) -> Future:
-        """Run ``fn(*args)`` on a worker thread, with the calling stages' torch settings.
-
-        Two single-thread workers: one for the head's test stream, one (``training``) for the
-        classifier's memory updates and filter CG, which therefore run in submission order and never
-        make the test stream queue behind a long CG. Torch's thread count and grad mode are per
-        thread, so a worker sets them itself: the same ``small_op_threads`` and ``no_grad`` as the
-        sequential path, hence the same kernels and bit-identical results.
-        """
-        if training:
-            if self._train_pool is None:
-                # low priority only when the result is not needed by the very next frame
-                low = _lower_thread_priority if self.config.filter_update_delay > 0 else None
-                self._train_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="comet-tracker-train", initializer=low)
-            pool = self._train_pool
-        else:
-            if self._pool is None:
-                self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="comet-tracker")
-            pool = self._pool
-        n = self.config.small_op_threads
-        timings, lock = self.timings, self._cpu_lock
-
-        def task() -> Any:
-            c0 = time.thread_time()
-            try:
-                with _torch_threads(n), torch.no_grad():
-                    return fn(*args)
-            finally:
-                with lock:
-                    timings.worker_cpu_seconds += time.thread_time() - c0
-
-        return pool.submit(task)
-
-    def _wait_pending(self) -> None:
-        """Block until every classifier update in flight has finished (their results stay queued)."""
-        for _, fut in self._pending:
-            fut.exception()
-
     def close(self) -> None:
         """Stop the worker threads (a later ``track`` starts new ones). Optional: they also end with the tracker."""
-        for name in ("_pool", "_train_pool"):
-            pool = getattr(self, name)
-            setattr(self, name, None)
-            if pool is not None:
-                pool.shutdown(wait=True)
+        self._scheduler.close()
 
     def _test_features(self, feats: Mapping[str, Tensor]) -> Any:
         """The head's test stream on this frame's backbone maps (ONNX Runtime or torch)."""
@@ -515,11 +304,6 @@ class Tracker:
         return self.head.test_features({k: v.clone() for k, v in feats.items()})
 
     # ------------------------------------------------------------------ geometry helpers
-    def _crop_transform(self) -> CropTransform:
-        return CropTransform(
-            (float(self.pos[0]), float(self.pos[1])), float(self.crop_size * self.target_scale), int(self.crop_size)
-        )
-
     def _to_tensor(self, crops: np.ndarray) -> Tensor:
         """``(N, S, S, 3)`` uint8 or float32 [0, 1] crops -> ``(N, 3, S, S)`` float tensor on the device."""
         t = torch.from_numpy(np.ascontiguousarray(crops)).to(self.device)
@@ -535,141 +319,127 @@ class Tracker:
             raise ValueError(f"image: expected an RGB or grayscale uint8 numpy array, got {type(image).__name__}")
         return to_rgb(image, "image")
 
-    def _check_image(self, image: Any) -> np.ndarray:
-        """A frame of the current sequence as RGB uint8: the first frame's size, or a ``ValueError``."""
-        img = self._as_rgb(image)
+    @staticmethod
+    def _check_image(image: Any, image_wh: tuple[int, int]) -> np.ndarray:
+        """``image`` as RGB uint8 if it is ``image_wh`` (width, height) in size, else a ``ValueError``.
+        A pure check: the sequence's frame size is set by ``initialize`` (``SequenceState.image_wh``)."""
+        img = Tracker._as_rgb(image)
         size = (img.shape[1], img.shape[0])
-        if size != self.image_wh:
+        if size != tuple(image_wh):
             raise ValueError(
                 f"image: frame size {size[0]}x{size[1]} differs from the first frame's "
-                f"{self.image_wh[0]}x{self.image_wh[1]}; call initialize() again for a new sequence"
+                f"{image_wh[0]}x{image_wh[1]}; call initialize() again for a new sequence"
             )
         return img
 
     def _set_scale(self, scale: float) -> None:
         """Set ``target_scale`` within the sequence's bounds, resizing ``target_sz`` to match a clamp."""
-        clamped = float(np.clip(scale, self.min_scale_factor, self.max_scale_factor))
+        st = self.state
+        clamped = float(np.clip(scale, st.min_scale_factor, st.max_scale_factor))
         if clamped != scale and scale > 0:
-            self.target_sz = self.target_sz * (clamped / scale)
-        self.target_scale = clamped
+            st.target_sz = st.target_sz * (clamped / scale)
+        st.target_scale = clamped
 
     def _clamp_position(self, pos: np.ndarray) -> np.ndarray:
         """ATOM's ``update_state``: the centre may leave the image by at most 0.3 x the target size."""
-        margin = 0.3 * self.target_sz
+        margin = 0.3 * self.state.target_sz
         lo = -margin
-        hi = np.asarray(self.image_wh, dtype=np.float64) + margin
+        hi = np.asarray(self.state.image_wh, dtype=np.float64) + margin
         return np.clip(pos, lo, hi)
 
     def _output_box(self) -> np.ndarray:
-        box = np.concatenate([self.pos - self.target_sz / 2.0, self.target_sz])
-        return clamp_to_image(box, *self.image_wh)
+        st = self.state
+        box = np.concatenate([st.pos - st.target_sz / 2.0, st.target_sz])
+        return clamp_to_image(box, *st.image_wh)
 
     # ------------------------------------------------------------------ initialise
-    def _frame_threads(self) -> Optional[int]:
-        """Torch threads to hold for a whole ``initialize`` / ``track`` call, or None (per stage).
-
-        With the backbone in ONNX Runtime every torch op of a frame is a small one, run with
-        ``small_op_threads``; holding that setting for the whole call instead of switching it
-        around each stage matters: after torch's thread count went back up between stages, its
-        idle OpenMP workers were measured spinning through the backbone pass, on the very cores
-        ONNX Runtime was using (several ms of CPU per frame). A torch backbone keeps torch's
-        thread count for its own stage.
-        """
-        return self.config.small_op_threads if getattr(self.backbone, "backend", "torch") == "onnx" else None
-
     def initialize(self, image: np.ndarray, box_xywh: Any) -> None:
         """Start a sequence from ``image`` (RGB or grayscale uint8) and the target box ``(x, y, w, h)``.
 
         Raises ``ValueError`` for a non-finite box, a box without positive width and height, one
         entirely outside the image, or an unusable image.
         """
-        with _torch_threads(self._frame_threads()):
+        with torch_threads(frame_threads(self.config, self.backbone)), self.timings.initialization():
             self._initialize(image, box_xywh)
 
     def _initialize(self, image: np.ndarray, box_xywh: Any) -> None:
-        t_start = time.perf_counter()
-        self._initialized = False  # a failed initialisation must not leave a half-reset sequence behind
-        self._wait_pending()  # the previous sequence's updates must not run into this one
-        self._pending.clear()
-        self._deferred = None
-        self._box_head = None
+        self.state = None  # a failed initialisation must not leave a half-reset sequence behind
+        self._scheduler.reset()  # the previous sequence's classifier updates finish on its classifier
         cfg = self.config
         stages = self.timings.init_stages
         with self.timings.stage("crop", stages):
             img = self._as_rgb(image)
-            self.image_wh = (img.shape[1], img.shape[0])
-            W, H = self.image_wh
-            box = init_box_in_image(as_box(box_xywh, "box_xywh"), W, H)
-            self.gen = torch.Generator()
-            self.gen.manual_seed(cfg.seed if cfg.seed is not None else int(torch.randint(0, 2**62, (1,)).item()))
-            self._camera_motion = None
-            self.camera_motion = None
-            self._virtual_pos = None
-            first_patch = self._grey_patch(img, box)
-            self._redetect_template = first_patch if cfg.redetection else None
-            self._recent_template = None
-            self._state_evidence = StateEvidence(first_area=float(box[2] * box[3]), first_patch=first_patch)
-            self._disbelieved = 0  # consecutive frames found by the classifier but called lost by the state model
-            self._vetoing = False  # the out-of-view veto holds (the target was carried out of view while tracked)
-            self.state_features = None
-            if cfg.camera_motion_compensation:
-                self._camera_motion = CameraMotionEstimator(
-                    max_side=cfg.cmc_max_side, max_corners=cfg.cmc_max_corners, min_inliers=cfg.cmc_min_inliers)
-                self._camera_motion.reset(img)
-            self.frame_num = 1
-            self.pos = np.array([box[0] + box[2] / 2.0, box[1] + box[3] / 2.0])
-            self.target_sz = np.array([box[2], box[3]], dtype=np.float64)
-            search_area = float(np.prod(self.target_sz * cfg.search_area_scale))
-            if search_area > cfg.max_image_sample_size:
-                self.target_scale = math.sqrt(search_area / cfg.max_image_sample_size)
-            elif search_area < cfg.min_image_sample_size:
-                self.target_scale = math.sqrt(search_area / cfg.min_image_sample_size)
-            else:
-                self.target_scale = 1.0
-            self.base_target_sz = self.target_sz / self.target_scale
-            side = math.sqrt(float(np.prod(self.base_target_sz * cfg.search_area_scale)))
-            self.crop_size = round_crop_size(side, self.max_stride, cfg.feature_size_odd)
-            # Scale bounds: ATOM's (target >= 10 px, <= the image) widened to let small targets
-            # shrink to half their initial size and never exclude the initial scale.
-            atom_min = float(np.max(10.0 / self.base_target_sz))
-            self.min_scale_factor = min(atom_min, 0.5 * self.target_scale)
-            self.max_scale_factor = max(float(np.min(np.asarray(self.image_wh) / self.base_target_sz)), self.target_scale)
-
-            T = self._crop_transform()
+            image_wh = (img.shape[1], img.shape[0])
+            box = init_box_in_image(as_box(box_xywh, "box_xywh"), *image_wh)
+            gen = torch.Generator()
+            gen.manual_seed(cfg.seed if cfg.seed is not None else int(torch.randint(0, 2**62, (1,)).item()))
+            st = self._new_sequence(img, image_wh, box, gen)
+            T = st.search_transform()
             if cfg.use_augmentation:
-                big = int(round(self.crop_size * cfg.augmentation_expansion_factor))
-                Tbig = CropTransform(T.center, T.side * big / self.crop_size, big)
+                big = int(round(st.crop_size * cfg.augmentation_expansion_factor))
+                Tbig = CropTransform(T.center, T.side * big / st.crop_size, big)
                 patch = sample_crop(img, Tbig).astype(np.float32) / 255.0
-                crops, shifts = augmented_crops(patch, self.crop_size, cfg.augmentation, cfg.random_shift_factor, self.gen)
+                crops, shifts = augmented_crops(patch, st.crop_size, cfg.augmentation, cfg.random_shift_factor, gen)
             else:
                 crops = sample_crop(img, T)[None]
                 shifts = np.zeros((1, 2), dtype=np.float32)
             images = self._to_tensor(crops)
         with self.timings.stage("backbone", stages):
             feats = self.backbone(images)
-        with self.timings.stage("classifier", stages), torch.no_grad(), _torch_threads(cfg.small_op_threads):
+        with self.timings.stage("classifier", stages), torch.no_grad(), torch_threads(cfg.small_op_threads):
             fmap = feats[cfg.classifier_feature]
-            self.classifier = OnlineClassifier(
-                cfg, fmap.shape[1], tuple(fmap.shape[-2:]), self.crop_size / fmap.shape[-1], self.gen, self.device
+            st.classifier = OnlineClassifier(
+                cfg, fmap.shape[1], tuple(fmap.shape[-2:]), st.crop_size / fmap.shape[-1], gen, self.device
             )
-            x = self.classifier.prepare(fmap.clone())
-            self.classifier.initialize(x, torch.from_numpy(shifts), float(np.prod(self.base_target_sz)))
-            self._score_filter = self.classifier.filter
-        with self.timings.stage("refinement", stages), torch.no_grad(), _torch_threads(cfg.small_op_threads):
+            x = st.classifier.prepare(fmap.clone())
+            st.classifier.initialize(x, torch.from_numpy(shifts), float(np.prod(st.base_target_sz)))
+            st.score_filter = st.classifier.filter
+        with self.timings.stage("refinement", stages), torch.no_grad(), torch_threads(cfg.small_op_threads):
             if self.head is not None:
-                self.modulation = self._modulation(feats, T, box, shifts)
-                self._box_head = self._closed_form_head(self.modulation)
+                st.modulation = self._modulation(feats, T, box, shifts, st.crop_size)
+                st.box_head = self._closed_form_head(st.modulation)
                 if self._test_stream is not None:
                     # export + verify the ONNX test stream for this crop size now, not in frame 2
                     b3, b4 = feats["block3"], feats["block4"]
                     self._test_stream.prepare(tuple(b3.shape[-2:]), tuple(b4.shape[-2:]))
-        self._initialized = True
-        self.last_score = 1.0
-        self.velocity = np.zeros(2)  # image px / frame, for ``lost_motion_model``
-        self.lost_frames = 0
-        self._held_box: Optional[np.ndarray] = None  # the box reported while the target is lost
-        self.timings.init_seconds += time.perf_counter() - t_start
-        self.timings.initializations += 1
+        self.state = st
+
+    def _new_sequence(self, img: np.ndarray, image_wh: tuple[int, int], box: np.ndarray, gen: torch.Generator
+                      ) -> SequenceState:
+        """The state at the first frame ``img`` with target ``box`` (docs/design.md §2.1, step 2): position,
+        size, the scale that fits the search area between the sample-size bounds, the crop size and the
+        scale bounds of later frames, the first look of the target and the camera-motion reference."""
+        cfg = self.config
+        first_patch = self._grey_patch(img, box)
+        evidence = StateEvidence(first_area=float(box[2] * box[3]), first_patch=first_patch)
+        estimator = None
+        if cfg.camera_motion_compensation:
+            estimator = CameraMotionEstimator(
+                max_side=cfg.cmc_max_side, max_corners=cfg.cmc_max_corners, min_inliers=cfg.cmc_min_inliers)
+            estimator.reset(img)
+        pos = np.array([box[0] + box[2] / 2.0, box[1] + box[3] / 2.0])
+        target_sz = np.array([box[2], box[3]], dtype=np.float64)
+        search_area = float(np.prod(target_sz * cfg.search_area_scale))
+        if search_area > cfg.max_image_sample_size:
+            target_scale = math.sqrt(search_area / cfg.max_image_sample_size)
+        elif search_area < cfg.min_image_sample_size:
+            target_scale = math.sqrt(search_area / cfg.min_image_sample_size)
+        else:
+            target_scale = 1.0
+        base_target_sz = target_sz / target_scale
+        side = math.sqrt(float(np.prod(base_target_sz * cfg.search_area_scale)))
+        crop_size = round_crop_size(side, self.max_stride, cfg.feature_size_odd)
+        # Scale bounds: ATOM's (target >= 10 px, <= the image) widened to let small targets
+        # shrink to half their initial size and never exclude the initial scale.
+        atom_min = float(np.max(10.0 / base_target_sz))
+        min_scale_factor = min(atom_min, 0.5 * target_scale)
+        max_scale_factor = max(float(np.min(np.asarray(image_wh) / base_target_sz)), target_scale)
+        return SequenceState(
+            image_wh=image_wh, gen=gen, pos=pos, target_sz=target_sz, target_scale=target_scale,
+            base_target_sz=base_target_sz, crop_size=crop_size, min_scale_factor=min_scale_factor,
+            max_scale_factor=max_scale_factor, state_evidence=evidence,
+            redetect_template=first_patch if cfg.redetection else None, motion_estimator=estimator,
+        )
 
     def _closed_form_head(self, modulation: Any) -> Any:
         """The head's closed-form refinement predictor for this sequence, or None (autograd)."""
@@ -680,7 +450,8 @@ class Tracker:
         except ValueError:  # a configuration the closed form does not cover: autograd handles it
             return None
 
-    def _modulation(self, feats: Mapping[str, Tensor], T: CropTransform, box: np.ndarray, shifts: np.ndarray) -> Any:
+    def _modulation(self, feats: Mapping[str, Tensor], T: CropTransform, box: np.ndarray, shifts: np.ndarray,
+                    crop_size: int) -> Any:
         """The head's reference modulation from the first frame (R = 1; docs/design.md §2.1)."""
         ref = T.box_to_crop(box)
         cfg = self.config
@@ -696,7 +467,7 @@ class Tracker:
         for i in idx:
             b = ref.copy()
             if aug.fliplr and i == n_shift:
-                b[0] = self.crop_size - (b[0] + b[2])
+                b[0] = crop_size - (b[0] + b[2])
             b[:2] += shifts[i]
             boxes.append(b)
         ref_feats = {k: v[idx].clone() for k, v in feats.items()}
@@ -706,73 +477,70 @@ class Tracker:
     # ------------------------------------------------------------------ track
     def track(self, image: np.ndarray) -> TrackOutput:
         """Track the target into ``image`` (same size as the first frame); see the module docstring."""
-        if not self._initialized:
+        if self.state is None:
             raise RuntimeError("track() called before initialize(image, box)")
-        with _torch_threads(self._frame_threads()):
+        with torch_threads(frame_threads(self.config, self.backbone)), self.timings.frame():
             return self._track(image)
 
     def _track(self, image: np.ndarray) -> TrackOutput:
-        t_start = time.perf_counter()
-        c_start = time.process_time()
         cfg = self.config
         tm = self.timings
-        staged_before = tm.staged_seconds()
-        staged_cpu_before = tm.staged_seconds(cpu=True)
+        st = self.state
+        sched = self._scheduler
         overlap = bool(cfg.overlap_stages)
         test_future: Optional[Future] = None
         try:
-            with tm.stage("crop"), _torch_threads(cfg.small_op_threads):
-                img = self._check_image(image)
-                if self._deferred is not None:
+            with tm.stage("crop"), torch_threads(cfg.small_op_threads):
+                img = self._check_image(image, st.image_wh)
+                args = sched.take_deferred()
+                if args is not None:
                     # the previous frame's memory update and filter CG, next to this frame's crop and
                     # backbone (and, with filter_update_delay, the next frames too)
-                    args, self._deferred = self._deferred, None
-                    due = self.frame_num + 1 + cfg.filter_update_delay
-                    self._pending.append((due, self._submit(self._update_classifier, self.classifier, *args, training=True)))
-                self.frame_num += 1
+                    due = st.frame_num + 1 + cfg.filter_update_delay
+                    sched.update_in_background(due, self._update_classifier, st.classifier, *args)
+                st.frame_num += 1
                 # where the last box is expected now (moved with the camera; may lie beyond the frame)
-                predicted_centre = (self._virtual_pos if self._virtual_pos is not None else self.pos).copy()
-                if self._camera_motion is not None:
+                predicted_centre = (st.virtual_pos if st.virtual_pos is not None else st.pos).copy()
+                if st.motion_estimator is not None:
                     predicted_centre = self._compensate_camera_motion(img, predicted_centre)
-                predicted_box = np.concatenate([predicted_centre - self.target_sz / 2.0, self.target_sz])
+                predicted_box = np.concatenate([predicted_centre - st.target_sz / 2.0, st.target_sz])
                 # the camera carried the last box wholly out of view: the target cannot be in this frame.
                 # Only from a tracked target (or one already vetoed): a lost target's predicted position
                 # follows the background, which a camera that follows its target leaves behind.
-                out_of_view = (cfg.out_of_view_veto and self._camera_motion is not None
-                               and outside_share(predicted_box, self.image_wh) >= 1.0
-                               and (self._vetoing or self.lost_frames == 0))
-                self._vetoing = out_of_view
+                out_of_view = (cfg.out_of_view_veto and st.motion_estimator is not None
+                               and outside_share(predicted_box, st.image_wh) >= 1.0
+                               and (st.vetoing or st.lost_frames == 0))
+                st.vetoing = out_of_view
                 if out_of_view:
-                    self._virtual_pos = predicted_centre.copy()
-                pos_before = self.pos.copy()
-                T = self._crop_transform()
+                    st.virtual_pos = predicted_centre.copy()
+                pos_before = st.pos.copy()
+                T = st.search_transform()
                 crop = self._to_tensor(sample_crop(img, T)[None])
             with tm.stage("backbone"):
                 feats = self.backbone.features(crop)  # our own crop: in range by construction, no pixel scan
             if overlap and self.head is not None:
-                test_future = self._submit(self._test_features, feats)  # needed unless the target is lost
-            with tm.stage("classifier"), torch.inference_mode(), _torch_threads(cfg.small_op_threads):
-                clf = self.classifier
+                test_future = sched.submit(self._test_features, feats)  # needed unless the target is lost
+            with tm.stage("classifier"), torch.inference_mode(), torch_threads(cfg.small_op_threads):
+                clf = st.classifier
                 z = clf.project(clf.prepare(feats[cfg.classifier_feature]))
-                while self._pending and self._pending[0][0] <= self.frame_num:
-                    self._score_filter = self._pending.popleft()[1].result()  # the filter this frame is scored with
+                st.score_filter = sched.due_filter(st.frame_num, st.score_filter)  # the filter this frame is scored with
                 if cfg.use_classifier:
-                    loc = clf.localize(clf.scores(z, self._score_filter), tuple(self.target_sz / self.target_scale), self.crop_size)
+                    loc = clf.localize(clf.scores(z, st.score_filter), tuple(st.target_sz / st.target_scale), st.crop_size)
                 else:
-                    loc = Localization("normal", (0.0, 0.0), self.last_score)
+                    loc = Localization("normal", (0.0, 0.0), st.last_score)
                 if out_of_view:
                     loc = Localization("not_found", (0.0, 0.0), 0.0, 0.0)
             flag = loc.flag
             refined: Optional[RefineResult] = None
-            learn_pos = self.pos
+            learn_pos = st.pos
             jump_px = 0.0
             if flag != "not_found":
-                disp = np.asarray(loc.displacement, dtype=np.float64) * self.target_scale
+                disp = np.asarray(loc.displacement, dtype=np.float64) * st.target_scale
                 jump_px = float(np.hypot(disp[0], disp[1]))
-                self.pos = self._clamp_position(self.pos + disp)
-                learn_pos = self.pos.copy()
+                st.pos = self._clamp_position(st.pos + disp)
+                learn_pos = st.pos.copy()
                 if self.head is not None:
-                    with tm.stage("refinement"), _torch_threads(cfg.small_op_threads):
+                    with tm.stage("refinement"), torch_threads(cfg.small_op_threads):
                         update_scale = cfg.update_scale_when_uncertain or flag != "uncertain"
                         if test_future is not None:
                             test = test_future.result()
@@ -782,37 +550,37 @@ class Tracker:
                                 test = self._test_features(feats)
                         refined = self._refine(test, T, update_scale)
                     if cfg.use_iounet_pos_for_learning:
-                        learn_pos = self.pos.copy()
+                        learn_pos = st.pos.copy()
             # A found target's evidence is complete here (its box is final), so the calibrated state
             # can keep a frame the model does not believe out of the classifier's memory.
             believed = True
             if flag != "not_found":
                 # lost_frames 0: found this frame (the loss count is reset below, in _motion_update)
-                self.state_features = self._evidence(img, loc, flag, refined, jump_px, predicted_box,
-                                                     self._output_box(), redetected=False, lost_frames=0)
+                st.state_features = self._evidence(img, loc, flag, refined, jump_px, predicted_box,
+                                                   self._output_box(), redetected=False, lost_frames=0)
                 if cfg.state_gates_learning and cfg.state_model == "calibrated":
-                    believed = state_probability(cfg.state_weights, self.state_features) >= cfg.state_lost_below
-            with tm.stage("classifier"), torch.no_grad(), _torch_threads(cfg.small_op_threads):
+                    believed = state_probability(cfg.state_weights, st.state_features) >= cfg.state_lost_below
+            with tm.stage("classifier"), torch.no_grad(), torch_threads(cfg.small_op_threads):
                 hard = flag == "hard_negative" and believed
                 sample: Optional[Tensor] = None
                 d = (0.0, 0.0)
                 if flag in ("normal", "hard_negative") and believed:
-                    dd = np.asarray(T.points_to_crop(learn_pos), dtype=np.float64) - self.crop_size / 2.0
+                    dd = np.asarray(T.points_to_crop(learn_pos), dtype=np.float64) - st.crop_size / 2.0
                     sample, d = z.clone(), (float(dd[0]), float(dd[1]))
                 if hard:
                     cg_iter = cfg.hard_negative_CG_iter
-                elif (self.frame_num - 1) % cfg.train_skipping == 0:
+                elif (st.frame_num - 1) % cfg.train_skipping == 0:
                     cg_iter = cfg.CG_iter
                 else:
                     cg_iter = 0
                 if sample is not None or cg_iter > 0:
                     if overlap:
-                        self._deferred = (sample, d, hard, cg_iter)  # runs at the start of the next frame
+                        sched.deferred = (sample, d, hard, cg_iter)  # runs at the start of the next frame
                     else:
                         self._run_update_now((sample, d, hard, cg_iter))
         except BaseException:
             # never leave work running into the caller's code (or the next call) on an error path
-            self._wait_pending()
+            sched.wait_pending()
             raise
         finally:
             if test_future is not None:
@@ -822,74 +590,69 @@ class Tracker:
         state = STATE_OF_FLAG[flag]
         redetected = False
         if flag != "not_found":
-            self._virtual_pos = None
-        if (flag == "not_found" and cfg.redetection and self.lost_frames >= cfg.redetect_after
-                and not (out_of_view and self.lost_frames <= cfg.out_of_view_patience)):
-            with tm.stage("classifier"), torch.no_grad(), _torch_threads(cfg.small_op_threads):
+            st.virtual_pos = None
+        if (flag == "not_found" and cfg.redetection and st.lost_frames >= cfg.redetect_after
+                and not (out_of_view and st.lost_frames <= cfg.out_of_view_patience)):
+            with tm.stage("classifier"), torch.no_grad(), torch_threads(cfg.small_op_threads):
                 found = self._redetect(img)
             if found is not None:
                 score = self._jump_to(found)
                 box_out, state = self._output_box(), "uncertain"
                 redetected = True
         elif (cfg.redetection and state == "tracked" and score >= cfg.redetect_min_score and believed
-              and self.frame_num % _RECENT_TEMPLATE_EVERY == 0):
-            self._recent_template = self._grey_patch(img, box_out)
-        self.last_score = score
+              and st.frame_num % _RECENT_TEMPLATE_EVERY == 0):
+            st.recent_template = self._grey_patch(img, box_out)
+        st.last_score = score
         if flag == "not_found":
             # after the loss bookkeeping and any re-detection jump (the box and lost count are this frame's)
             found_loc = Localization(flag, loc.displacement, score, loc.second_score) if redetected else loc
-            self.state_features = self._evidence(img, found_loc, flag, refined, jump_px, predicted_box, box_out,
-                                                 redetected, self.lost_frames)
+            st.state_features = self._evidence(img, found_loc, flag, refined, jump_px, predicted_box, box_out,
+                                               redetected, st.lost_frames)
         if cfg.state_model == "calibrated":
-            score = state_probability(cfg.state_weights, self.state_features)
+            score = state_probability(cfg.state_weights, st.state_features)
             state = state_of_probability(score, cfg.state_lost_below, cfg.state_tracked_above)
             # found by the classifier, disbelieved by the state model for redetect_after frames running:
             # the tracker is on something else, so look for the target elsewhere (redetect_on_state)
-            self._disbelieved = self._disbelieved + 1 if (state == "lost" and flag != "not_found") else 0
-            if cfg.redetection and cfg.redetect_on_state and self._disbelieved >= cfg.redetect_after:
-                with tm.stage("classifier"), torch.no_grad(), _torch_threads(cfg.small_op_threads):
+            st.disbelieved = st.disbelieved + 1 if (state == "lost" and flag != "not_found") else 0
+            if cfg.redetection and cfg.redetect_on_state and st.disbelieved >= cfg.redetect_after:
+                with tm.stage("classifier"), torch.no_grad(), torch_threads(cfg.small_op_threads):
                     found = self._redetect(img)
                 if found is not None:
-                    self._disbelieved = 0
+                    st.disbelieved = 0
                     c_score = self._jump_to(found)
                     box_out = self._output_box()
-                    self.last_score = c_score
+                    st.last_score = c_score
                     jumped = Localization(flag, (0.0, 0.0), c_score, 0.0)
-                    self.state_features = self._evidence(img, jumped, flag, None, 0.0, predicted_box, box_out, True, 0)
-                    score = state_probability(cfg.state_weights, self.state_features)
+                    st.state_features = self._evidence(img, jumped, flag, None, 0.0, predicted_box, box_out, True, 0)
+                    score = state_probability(cfg.state_weights, st.state_features)
                     state = state_of_probability(score, cfg.state_lost_below, cfg.state_tracked_above)
         out = TrackOutput(box_out, score, state)
         if cfg.debug:
-            self.debug_info = {"frame": self.frame_num, "flag": flag, "localization": loc, "refinement": refined}
-        elapsed = time.perf_counter() - t_start
-        tm.frames += 1
-        tm.total_seconds += elapsed
-        tm.seconds["other"] += max(0.0, elapsed - (tm.staged_seconds() - staged_before))
-        cpu = time.process_time() - c_start
-        tm.total_cpu_seconds += cpu
-        tm.cpu_seconds["other"] += max(0.0, cpu - (tm.staged_seconds(cpu=True) - staged_cpu_before))
+            self.debug_info = {"frame": st.frame_num, "flag": flag, "localization": loc, "refinement": refined}
         return out
 
     def _jump_to(self, found: tuple[np.ndarray, float, np.ndarray]) -> float:
         """Move to a re-detected ``(position, classifier score, size)``; returns the score."""
-        self.pos, score, size = found
-        self.target_sz = size
-        self._set_scale(math.sqrt(float(np.prod(self.target_sz)) / float(np.prod(self.base_target_sz))))
-        self.lost_frames = 0
-        self._held_box = None
-        self._virtual_pos = None
+        st = self.state
+        st.pos, score, size = found
+        st.target_sz = size
+        self._set_scale(math.sqrt(float(np.prod(st.target_sz)) / float(np.prod(st.base_target_sz))))
+        st.lost_frames = 0
+        st.held_box = None
+        st.virtual_pos = None
         return float(score)
 
     def _evidence(self, img: np.ndarray, loc: Localization, flag: str, refined: Optional[RefineResult], jump_px: float,
                   predicted_box: np.ndarray, box: np.ndarray, redetected: bool, lost_frames: int) -> np.ndarray:
         """This frame's :data:`~comet_tracker.track.state_model.STATE_FEATURES` for the reported ``box``."""
+        st = self.state
         s = float(loc.score) if math.isfinite(loc.score) else 0.0
         iou = predicted_iou(refined.score) if refined is not None and refined.box is not None else None
         return state_features(
-            self._state_evidence, score=s, second_score=float(loc.second_score), flag=flag, predicted_iou=iou,
+            st.state_evidence, score=s, second_score=float(loc.second_score), flag=flag, predicted_iou=iou,
             lost_frames=lost_frames, jump_px=jump_px, box=box, predicted_box=predicted_box,
-            image_wh=self.image_wh, redetected=redetected,
-            appearance=patch_correlation(self._grey_patch(img, box), self._state_evidence.first_patch),
+            image_wh=st.image_wh, redetected=redetected,
+            appearance=patch_correlation(self._grey_patch(img, box), st.state_evidence.first_patch),
         )
 
     @staticmethod
@@ -916,19 +679,20 @@ class Tracker:
         the fitted box is what must reach ``redetect_min_iou``. Returns the confirmed
         ``(position, classifier score, size)``.
         """
+        st = self.state
         cfg = self.config
-        if self._redetect_template is None:
+        if st.redetect_template is None:
             return None
-        W, H = self.image_wh
-        side = float(self.crop_size * self.target_scale)
-        cur = tuple(max(3, int(round(v))) for v in self.target_sz)
+        W, H = st.image_wh
+        side = float(st.crop_size * st.target_scale)
+        cur = tuple(max(3, int(round(v))) for v in st.target_sz)
         # (grey template, its size in the frame): the first frame's target at its own size and at the
         # current size (the size estimate may have moved), and the latest confidently tracked look
-        jobs = [(self._redetect_template, self._redetect_template.shape[::-1])]
-        if abs(math.log(cur[0] * cur[1] / float(self._redetect_template.size))) > 0.3:
-            jobs.append((self._redetect_template, cur))
-        if self._recent_template is not None:
-            jobs.append((self._recent_template, self._recent_template.shape[::-1]))
+        jobs = [(st.redetect_template, st.redetect_template.shape[::-1])]
+        if abs(math.log(cur[0] * cur[1] / float(st.redetect_template.size))) > 0.3:
+            jobs.append((st.redetect_template, cur))
+        if st.recent_template is not None:
+            jobs.append((st.recent_template, st.recent_template.shape[::-1]))
         grey = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
         peaks: list[tuple[float, np.ndarray]] = []
         for tmpl, (w, h) in jobs:
@@ -942,7 +706,7 @@ class Tracker:
                 continue
             patch = cv2.resize(tmpl, (tw, th), interpolation=cv2.INTER_AREA)
             response = np.nan_to_num(cv2.matchTemplate(small, patch, cv2.TM_CCOEFF_NORMED), nan=-1.0)
-            lx, ly = (self.pos[0] - w / 2.0) * sc, (self.pos[1] - h / 2.0) * sc
+            lx, ly = (st.pos[0] - w / 2.0) * sc, (st.pos[1] - h / 2.0) * sc
             r = side / 4.0 * sc  # the lost position is searched by the normal pass every frame
             response[max(0, int(ly - r)):max(0, int(ly + r) + 1), max(0, int(lx - r)):max(0, int(lx + r) + 1)] = -1.0
             for _ in range(cfg.redetect_tiles_per_frame):
@@ -959,18 +723,18 @@ class Tracker:
                 chosen.append(c)
             if len(chosen) == cfg.redetect_tiles_per_frame:
                 break
-        clf = self.classifier
+        clf = st.classifier
         best: Optional[tuple[np.ndarray, float, np.ndarray]] = None
-        tsz_crop = tuple(self.target_sz / self.target_scale)
+        tsz_crop = tuple(st.target_sz / st.target_scale)
         for centre in chosen:
-            T = CropTransform((float(centre[0]), float(centre[1])), side, int(self.crop_size))
+            T = CropTransform((float(centre[0]), float(centre[1])), side, int(st.crop_size))
             feats = self.backbone.features(self._to_tensor(sample_crop(img, T)[None]))
             z = clf.project(clf.prepare(feats[cfg.classifier_feature]))
-            loc = clf.localize(clf.scores(z, self._score_filter), tsz_crop, self.crop_size)
+            loc = clf.localize(clf.scores(z, st.score_filter), tsz_crop, st.crop_size)
             if loc.flag == "not_found" or not (loc.score >= cfg.redetect_min_score):
                 continue
-            pos = centre + np.asarray(loc.displacement, dtype=np.float64) * self.target_scale
-            size = self.target_sz.copy()
+            pos = centre + np.asarray(loc.displacement, dtype=np.float64) * st.target_scale
+            size = st.target_sz.copy()
             if self.head is not None:
                 # Algorithm 2 from the candidate (its size may have changed while it was lost); the
                 # head must predict a good overlap for the box it ends with
@@ -987,38 +751,40 @@ class Tracker:
 
         ``centre`` is where the target was (unclamped while it is lost); returns where the camera's
         motion carries it, unclamped (``centre`` itself when the motion is not trusted)."""
-        prev_box = np.concatenate([self.pos - self.target_sz / 2.0, self.target_sz])
-        est = self._camera_motion.estimate(img, prev_box)
-        self.camera_motion = est
+        st = self.state
+        prev_box = np.concatenate([st.pos - st.target_sz / 2.0, st.target_sz])
+        est = st.motion_estimator.estimate(img, prev_box)
+        st.camera_motion = est
         if est is None:
             return centre
         # While the target is lost, its position may leave the frame (a pan): it is followed
         # unclamped, so that when the view comes back the search region comes back with it.
         moved = apply_motion(est.matrix, centre)
-        self.pos = self._clamp_position(moved)
-        self._virtual_pos = moved if (self.lost_frames > 0 and not np.array_equal(moved, self.pos)) else None
-        if self._held_box is not None:
-            c = apply_motion(est.matrix, self._held_box[:2] + self._held_box[2:] / 2.0)
-            self._held_box = clamp_to_image(np.concatenate([c - self._held_box[2:] / 2.0, self._held_box[2:]]), *self.image_wh)
+        st.pos = self._clamp_position(moved)
+        st.virtual_pos = moved if (st.lost_frames > 0 and not np.array_equal(moved, st.pos)) else None
+        if st.held_box is not None:
+            c = apply_motion(est.matrix, st.held_box[:2] + st.held_box[2:] / 2.0)
+            st.held_box = clamp_to_image(np.concatenate([c - st.held_box[2:] / 2.0, st.held_box[2:]]), *st.image_wh)
         return moved
 
     def _motion_update(self, flag: str, pos_before: np.ndarray) -> np.ndarray:
         """The box to report for this frame; keeps the velocity and, while the target is lost, moves
         the search region along it (``lost_motion_model``) while the reported box stays the last one found."""
+        st = self.state
         cfg = self.config
         if flag == "not_found":
-            if self._held_box is None:
-                self._held_box = self._output_box()
-            self.lost_frames += 1
-            if cfg.lost_motion_model == "constant_velocity" and self.lost_frames <= cfg.max_extrapolation_frames:
-                self.pos = self._clamp_position(self.pos + self.velocity)
-            return self._held_box.copy()
-        if flag in ("normal", "hard_negative") and self.lost_frames == 0:
+            if st.held_box is None:
+                st.held_box = self._output_box()
+            st.lost_frames += 1
+            if cfg.lost_motion_model == "constant_velocity" and st.lost_frames <= cfg.max_extrapolation_frames:
+                st.pos = self._clamp_position(st.pos + st.velocity)
+            return st.held_box.copy()
+        if flag in ("normal", "hard_negative") and st.lost_frames == 0:
             # a re-detection jump after a loss is not motion, so only tracked-to-tracked steps count
             m = cfg.velocity_momentum
-            self.velocity = (1.0 - m) * self.velocity + m * (self.pos - pos_before)
-        self.lost_frames = 0
-        self._held_box = None
+            st.velocity = (1.0 - m) * st.velocity + m * (st.pos - pos_before)
+        st.lost_frames = 0
+        st.held_box = None
         return self._output_box()
 
     @staticmethod
@@ -1034,14 +800,11 @@ class Tracker:
             clf.train(cg_iter)
         return clf.filter
 
-    def _run_update_now(self, args: tuple[Optional[Tensor], tuple[float, float], bool, int]) -> None:
+    def _run_update_now(self, args: UpdateArgs) -> None:
         """The current frame's classifier update in the calling thread, after the queued ones; its
         filter is due ``1 + filter_update_delay`` frames later, as in the overlapped order."""
-        self._wait_pending()
-        done: Future = Future()
-        with torch.no_grad(), _torch_threads(self.config.small_op_threads):
-            done.set_result(self._update_classifier(self.classifier, *args))
-        self._pending.append((self.frame_num + 1 + self.config.filter_update_delay, done))
+        due = self.state.frame_num + 1 + self.config.filter_update_delay
+        self._scheduler.update_now(due, self._update_classifier, self.state.classifier, *args)
 
     def flush(self) -> None:
         """Finish every classifier update queued so far (``overlap_stages``, ``filter_update_delay``);
@@ -1052,20 +815,20 @@ class Tracker:
         identical results either way, as the filter used for scoring still changes at the frame
         ``filter_update_delay`` sets.
         """
-        if not self._initialized:
+        if self.state is None:
             return
-        if self._deferred is not None:
-            args, self._deferred = self._deferred, None
+        args = self._scheduler.take_deferred()
+        if args is not None:
             self._run_update_now(args)
         else:
-            self._wait_pending()
+            self._scheduler.wait_pending()
 
     def refinement_predictor(self, test: Any) -> Callable[[Tensor], tuple[Tensor, Optional[Tensor]]]:
         """Algorithm 2's predictor on this frame's head ``test`` features: ``boxes (N, 4) -> (iou, cle)``
         in crop pixels, with closed-form box gradients when the head supports them (else autograd)."""
-        if self._box_head is not None:
-            return self._box_head.bind(test)  # closed-form values and gradients
-        head, modulation = self.head, self.modulation
+        if self.state.box_head is not None:
+            return self.state.box_head.bind(test)  # closed-form values and gradients
+        head, modulation = self.head, self.state.modulation
 
         def predict(b: Tensor) -> tuple[Tensor, Optional[Tensor]]:
             iou, cle = head.predict(modulation, test, b[None])
@@ -1077,7 +840,7 @@ class Tracker:
         """``size_update_margin``: whether the refined box beats the same centre at the previous size by
         at least the margin in predicted IoU (one forward pass of this frame's refinement ``predict``
         on the two boxes)."""
-        keep = np.concatenate([box[:2] + box[2:] / 2.0 - self.target_sz / 2.0, self.target_sz])
+        keep = np.concatenate([box[:2] + box[2:] / 2.0 - self.state.target_sz / 2.0, self.state.target_sz])
         both = np.stack([T.box_to_crop(box), T.box_to_crop(keep)])
         both = torch.tensor(both, dtype=torch.float32, device=self.device)
         with torch.no_grad():
@@ -1093,7 +856,7 @@ class Tracker:
         cfg = self.config
         init = np.concatenate([pos - size / 2.0, size])
         init_crop = torch.tensor(T.box_to_crop(init), dtype=torch.float32, device=self.device)
-        boxes = jitter_boxes(init_crop, cfg.num_init_random_boxes, cfg.box_jitter_pos, cfg.box_jitter_sz, self.gen)
+        boxes = jitter_boxes(init_crop, cfg.num_init_random_boxes, cfg.box_jitter_pos, cfg.box_jitter_sz, self.state.gen)
         predict = self.refinement_predictor(test)
         result = refine_boxes(predict, boxes, **refine_kwargs(cfg))
         if result.box is None:
@@ -1104,41 +867,18 @@ class Tracker:
     def _refine(self, test: Any, T: CropTransform, update_scale: bool) -> RefineResult:
         """Algorithm 2 in this frame's crop on the head's ``test`` features; updates ``pos`` (and the
         size when ``update_scale``)."""
+        st = self.state
         cfg = self.config
-        result, box, predict = self._refine_from(test, T, self.pos, self.target_sz)
+        result, box, predict = self._refine_from(test, T, st.pos, st.target_sz)
         if box is None:
             return result
-        self.pos = self._clamp_position(box[:2] + box[2:] / 2.0)
+        st.pos = self._clamp_position(box[:2] + box[2:] / 2.0)
         if update_scale and cfg.size_update_margin > 0.0 and not self._size_change_pays(predict, T, box):
             update_scale = False
         if update_scale:
-            self.target_sz = safeguarded_size(self.target_sz, np.maximum(box[2:], 1e-3), result.score, cfg)
-            self._set_scale(math.sqrt(float(np.prod(self.target_sz)) / float(np.prod(self.base_target_sz))))
+            st.target_sz = safeguarded_size(st.target_sz, np.maximum(box[2:], 1e-3), result.score, cfg)
+            self._set_scale(math.sqrt(float(np.prod(st.target_sz)) / float(np.prod(st.base_target_sz))))
         return result
-
-
-# --------------------------------------------------------------------------------------------------
-# loading
-# --------------------------------------------------------------------------------------------------
-def check_overrides(overrides: Mapping[str, Any], flag: str = "overrides") -> None:
-    """Raise ``ValueError`` (naming ``flag``) for overrides no :class:`TrackerConfig` accepts, before
-    any model is loaded: unknown names and invalid values alike."""
-    try:
-        _config_with(TrackerConfig(), [("overrides", overrides)])
-    except ValueError as exc:
-        raise ValueError(f"{flag}: {exc}") from None
-
-
-def _config_with(base: TrackerConfig, layers: list[tuple[str, Mapping[str, Any]]]) -> TrackerConfig:
-    cfg = base
-    for where, data in layers:
-        if not data:
-            continue
-        try:
-            cfg = tracker_config_from_dict(data, cfg)
-        except ConfigError as exc:
-            raise ConfigError(f"{where}: {exc}") from None
-    return cfg
 
 
 def load_tracker(
@@ -1149,7 +889,8 @@ def load_tracker(
     backbone_weights: PathLike | None = None,
     **overrides: Any,
 ) -> Tracker:
-    """Build a ready-to-use :class:`Tracker`.
+    """Build a ready-to-use :class:`Tracker` (the files are found and loaded by
+    :func:`comet_tracker.track.loading.load_model`).
 
     Args:
         name_or_path: a zoo name (``comet-lite0``, ``comet-r50``, ``atom-lite0``/``atom``,
@@ -1162,67 +903,8 @@ def load_tracker(
         **overrides: :class:`TrackerConfig` fields, applied after the zoo entry's and the card's
             ``"tracker"`` settings. Unknown names raise ``ValueError`` listing the valid ones.
 
-    ``use_iou_net=False`` builds the classifier-only tracker, which needs no head file.
+    ``use_iou_net=False`` builds the classifier-only tracker, which needs no head file. Trackers of
+    the same model in one process share one backbone runner (``loading.shared_backbone_runner``).
     """
-    from ..models import zoo
-
-    cfg = _config_with(TrackerConfig(), [("overrides", overrides)])  # fail fast on unknown keys
-    device = resolve_device(device)
-    name = os.fspath(name_or_path)
-    want_head = bool(cfg.use_iou_net)
-    entry = None
-    head_path: Optional[Path] = None
-    sha: Optional[str] = None
-    if zoo.looks_like_path(name):
-        head_path = Path(name).expanduser()
-        if not head_path.is_file():
-            raise FileNotFoundError(f"model: head checkpoint not found: {head_path}")
-        backbone_name = None
-        bw: Any = None
-    else:
-        entry = zoo.get_entry(name)
-        backbone_name = entry.backbone
-        if want_head or head is not None:
-            resolved = zoo.resolve(name, head=head, backbone_weights=backbone_weights)
-            head_path, sha, bw = resolved.head_path, resolved.head_sha256, resolved.backbone_weights
-        else:
-            # classifier-only: the head file is not needed, the backbone still is
-            bw = zoo.find_backbone_weights(entry.backbone, backbone_weights, entry)
-
-    net, card = None, {}
-    if head_path is not None:
-        from ..models.checkpoint import load_head
-
-        net, card = load_head(head_path, device, expected_sha256=sha)
-        card_backbone = card.get("backbone")
-        if entry is not None:
-            if card.get("variant") != entry.variant or card_backbone != entry.backbone:
-                raise ValueError(
-                    f"{head_path}: checkpoint is {card.get('variant')!r} on {card_backbone!r}, but model "
-                    f"{entry.name!r} expects {entry.variant!r} on {entry.backbone!r}"
-                )
-        else:
-            backbone_name = card_backbone
-            bw = zoo.find_backbone_weights(str(card_backbone), backbone_weights)
-    layers: list[tuple[str, Mapping[str, Any]]] = []
-    if entry is not None:
-        layers.append((f"zoo entry {entry.name!r}", entry.tracker))
-        # the bundled head's fitted state model (not for another head, nor when ATOM's state is asked for)
-        if entry.state_file is not None and head is None and net is not None and overrides.get("state_model") != "classifier":
-            from .state_model import read_state_file
-
-            state = zoo.bundled_weight_path(entry.state_file)
-            if not state.is_file():
-                raise FileNotFoundError(f"model {entry.name!r}: its state model {state} is missing from the package")
-            layers.append((f"{state.name}", read_state_file(state)))
-    card_tracker = card.get("tracker") or {}
-    if not isinstance(card_tracker, Mapping):
-        raise ValueError(f"{head_path}: model card 'tracker' must be a table of TrackerConfig fields")
-    layers.append((f"{head_path} model card 'tracker'", card_tracker))
-    layers.append(("overrides", overrides))
-    cfg = _config_with(TrackerConfig(), layers)
-    if cfg.use_iou_net and net is None:
-        raise ValueError("use_iou_net=True needs a head checkpoint")
-    backbone = shared_backbone_runner(str(backbone_name), bw, cfg, device)
-    label = entry.name if entry is not None else Path(name).stem
-    return Tracker(backbone, net if cfg.use_iou_net else None, cfg, device=device, name=label, card=card)
+    m = load_model(name_or_path, device, head=head, backbone_weights=backbone_weights, overrides=overrides)
+    return Tracker(m.backbone, m.head, m.config, device=m.device, name=m.name, card=m.card)

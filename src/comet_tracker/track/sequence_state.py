@@ -1,0 +1,69 @@
+"""Everything the tracker knows about the sequence it is tracking (``Tracker.state``).
+
+:meth:`Tracker.initialize <comet_tracker.track.tracker.Tracker.initialize>` builds a new
+:class:`SequenceState` from the first frame and box, and :meth:`~comet_tracker.track.tracker.Tracker.track`
+updates it frame by frame; nothing else of a tracker changes while it tracks (its model, settings,
+worker threads and timers are set when it is built). A second ``initialize`` replaces the state
+as a whole, so no value of one sequence can leak into the next.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from ..geometry import CropTransform
+from .camera_motion import CameraMotionEstimator, MotionEstimate
+from .classifier import OnlineClassifier
+from .state_model import StateEvidence
+
+__all__ = ["SequenceState"]
+
+
+@dataclass(eq=False)
+class SequenceState:
+    """One sequence's tracking state (docs/design.md §2). Image-pixel quantities are float64 arrays.
+
+    Set at the first frame: the frame size, the random generator (seeded from ``TrackerConfig.seed``),
+    the crop geometry (``crop_size``, ``base_target_sz`` and the scale bounds) and the first frame's
+    look of the target; the classifier, its scoring filter and the head's modulation are added by
+    the later stages of ``initialize``. Updated by every ``track`` call: the frame count, position,
+    size and scale, the lost-target bookkeeping, the camera-motion estimate and the state evidence.
+    """
+
+    image_wh: tuple[int, int]  # the sequence's frame size (width, height)
+    gen: torch.Generator  # every random draw of the sequence (augmentation, classifier, box jitter)
+    pos: np.ndarray  # the target centre (x, y), image px
+    target_sz: np.ndarray  # the target size (w, h), image px
+    target_scale: float  # image px per crop px
+    base_target_sz: np.ndarray  # the first frame's target size in crop px (target_sz / target_scale)
+    crop_size: int  # the search crop's side, px
+    min_scale_factor: float  # bounds of target_scale (Tracker._set_scale)
+    max_scale_factor: float
+    state_evidence: StateEvidence  # running statistics of the calibrated state model
+    redetect_template: Optional[np.ndarray] = None  # the first frame's target, grey (redetection)
+    motion_estimator: Optional[CameraMotionEstimator] = None  # camera_motion_compensation
+    frame_num: int = 1  # frames seen, the first one included
+    classifier: Optional[OnlineClassifier] = None  # ATOM's online classifier and its sample memory
+    score_filter: Optional[Tensor] = None  # the filter this frame is scored with (filter_update_delay)
+    modulation: Any = None  # the head's reference modulation (R = 1, the first frame)
+    box_head: Any = None  # the closed-form refinement predictor for this modulation, or None (autograd)
+    recent_template: Optional[np.ndarray] = None  # the latest confidently tracked look of the target
+    camera_motion: Optional[MotionEstimate] = None  # the last frame's accepted camera-motion estimate
+    virtual_pos: Optional[np.ndarray] = None  # a lost target's position beyond the frame edge
+    state_features: Optional[np.ndarray] = None  # the last frame's STATE_FEATURES (None before frame 2)
+    disbelieved: int = 0  # consecutive frames found by the classifier but called lost by the state model
+    vetoing: bool = False  # the out-of-view veto holds (the target was carried out of view while tracked)
+    last_score: float = 1.0  # the last frame's classifier score
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))  # image px / frame (lost_motion_model)
+    lost_frames: int = 0  # consecutive frames the target has not been found
+    held_box: Optional[np.ndarray] = None  # the box reported while the target is lost
+
+    def search_transform(self) -> CropTransform:
+        """This frame's search crop: centred on ``pos``, ``crop_size x target_scale`` image px, resized to ``crop_size``."""
+        return CropTransform(
+            (float(self.pos[0]), float(self.pos[1])), float(self.crop_size * self.target_scale), int(self.crop_size)
+        )
