@@ -20,7 +20,7 @@ MODULE_CAPS = {
     "data/warp_pairs.py": 730,
     "eval/report.py": 830,
     "track/classifier.py": 800,
-    "track/tracker.py": 1250,  # the ATOM/COMET state machine with scheduling, timings and loading
+    "track/tracker.py": 920,  # the ATOM/COMET algorithm (scheduling, timings, loading and the sequence state split out)
     "train/trainer.py": 1010,  # dataset assembly, feature-pool wiring, fault injection, CLI (DDP helpers and logs split out)
 }
 
@@ -32,9 +32,7 @@ FUNCTION_CAPS = {
     "eval/execution.py:_run_parallel": 97,
     "track/config.py:__post_init__": 110,  # one validation per field, in field order
     "track/refine.py:refine_boxes": 106,  # Algorithm 2, one documented algorithm
-    "track/tracker.py:load_tracker": 88,
-    "track/tracker.py:_initialize": 87,
-    "track/tracker.py:_track": 162,  # one frame of ATOM/COMET, in the order the module docstring gives
+    "track/tracker.py:_track": 150,  # one frame of ATOM/COMET, in the order the module docstring gives
 }
 
 
