@@ -382,16 +382,45 @@ def _apply_override(data: dict[str, Any], key: str, value: Any) -> None:
         node[last] = value
 
 
+def _merge_tables(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """``over`` on top of ``base``: tables merge key by key; any other value, lists included, replaces."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge_tables(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
+    return out
+
+
+def _load_with_extends(path: Path, chain: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """The raw TOML of ``path`` on top of the file its ``extends = "..."`` names (relative to it), recursively.
+
+    So an ablation lists only what differs from its recipe. Lists, such as ``[[data.datasets]]``,
+    replace the base's list as a whole; tables merge key by key.
+    """
+    raw = dict(load_toml(path))
+    base = raw.pop("extends", None)
+    if base is None:
+        return raw
+    if not isinstance(base, str) or not base:
+        raise ConfigError(f"{path}: extends: expected the path of another config, got {base!r}")
+    base_path = (path.parent / base).resolve()
+    here = path.resolve()
+    if base_path in (*chain, here):
+        raise ConfigError(f"{path}: extends {base!r} makes a cycle ({' -> '.join(str(p) for p in (*chain, here, base_path))})")
+    if not base_path.is_file():
+        raise ConfigError(f"{path}: extends {base!r}: no such file {base_path}")
+    return _merge_tables(_load_with_extends(base_path, (*chain, here)), raw)
+
+
 def load_train_config(
     path: str | Path | None = None,
     overrides: Sequence[tuple[str, Any]] = (),
     data: Mapping[str, Any] | None = None,
 ) -> TrainConfig:
-    """Read ``path`` (TOML), apply ``--set`` overrides, and build a validated :class:`TrainConfig`.
+    """Read ``path`` (TOML, with its ``extends`` chain), apply ``--set`` overrides, and build a validated :class:`TrainConfig`.
 
     Errors name the file and the offending key. ``data`` may be given instead of a file.
     """
-    raw: dict[str, Any] = dict(load_toml(path)) if path is not None else dict(data or {})
+    raw: dict[str, Any] = _load_with_extends(Path(path)) if path is not None else dict(data or {})
     for key, value in overrides:
         _apply_override(raw, key, value)
     try:

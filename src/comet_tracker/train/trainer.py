@@ -36,7 +36,6 @@ import json
 import logging
 import math
 import os
-import random
 import signal
 import sys
 import time
@@ -44,7 +43,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Sequence
 
-import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -69,6 +67,7 @@ from .config import (
     resolve_root,
 )
 from .feature_pool import PoolCollate, PoolDataset, ensure_pool
+from .features import FeatureCollate, layout, make_feature_fn, worker_init
 from .loss import iou_stationarity
 from .distributed import DistEnv, all_reduce_sum, dist_env, init_process_group, training_device
 from .processing import PairDataset, PairProcessor
@@ -197,101 +196,6 @@ def build_pair_sampler(cfg: TrainConfig, roots: Mapping[str, Path]) -> DataSetup
         for d, stats in zip(desc_val, val.describe()):
             d.update(stats)
     return DataSetup(train, val, {"train": desc_train, "validation": desc_val}, resolved)
-
-
-# --------------------------------------------------------------------------------------------------
-# backbone features
-# --------------------------------------------------------------------------------------------------
-class FeatureCollate:
-    """DataLoader ``collate_fn``: stacks samples and, with a backbone, replaces the crops by features.
-
-    It runs where the batch is assembled: in a DataLoader worker when there are workers. The
-    backbone (ONNX Runtime session or torch module) is created lazily in that process, so every
-    worker owns its own session. Reference and test crops go through the backbone in one call.
-    """
-
-    def __init__(
-        self,
-        backbone: Optional[nn.Module],
-        runtime: str = "auto",
-        threads: int = 1,
-        input_size: int = 288,
-        channels_last: bool = False,
-    ) -> None:
-        self.backbone = backbone
-        self.runtime = runtime
-        self.threads = max(1, int(threads))
-        self.input_size = int(input_size)
-        self.channels_last = channels_last
-        self._fn: Optional[Callable[[Tensor], dict[str, Tensor]]] = None
-
-    def _features_fn(self) -> Callable[[Tensor], dict[str, Tensor]]:
-        if self._fn is None:
-            assert self.backbone is not None
-            self._fn = make_feature_fn(self.backbone, self.runtime, self.threads, self.input_size)
-        return self._fn
-
-    def __call__(self, samples: list[dict[str, Tensor]]) -> dict[str, Any]:
-        batch: dict[str, Any] = {k: torch.stack([s[k] for s in samples]) for k in samples[0]}
-        if self.backbone is not None:
-            n = len(samples)
-            feats = self._features_fn()(torch.cat([batch.pop("ref_image"), batch.pop("test_image")]))
-            batch["ref_feats"] = {k: _layout(v[:n], self.channels_last) for k, v in feats.items()}
-            batch["test_feats"] = {k: _layout(v[n:], self.channels_last) for k, v in feats.items()}
-        return batch
-
-    def __getstate__(self) -> dict[str, Any]:  # sessions never cross process boundaries
-        state = dict(self.__dict__)
-        state["_fn"] = None
-        return state
-
-
-def _layout(t: Tensor, channels_last: bool) -> Tensor:
-    return t.contiguous(memory_format=torch.channels_last) if channels_last else t
-
-
-def make_feature_fn(backbone: nn.Module, runtime: str, threads: int, input_size: int) -> Callable[[Tensor], dict[str, Tensor]]:
-    """A function images -> backbone features, without autograd history.
-
-    ``runtime`` ``"onnx"`` / ``"auto"`` use :class:`~comet_tracker.models.backbone_runtime.BackboneRunner`
-    on a CPU backbone (``"auto"`` falls back to torch when ONNX Runtime is unavailable); otherwise the
-    torch module runs under ``no_grad`` (not ``inference_mode``: its outputs feed the trained head,
-    and inference tensors cannot be saved for backward).
-    """
-    device = next(backbone.parameters()).device
-    if runtime in ("auto", "onnx") and device.type == "cpu":
-        from ..models.backbone_runtime import BackboneRunner
-
-        runner = BackboneRunner(backbone, backend=runtime, threads=threads, input_size=input_size)  # type: ignore[arg-type]
-        if runner.backend == "onnx":
-            return runner
-    elif runtime == "onnx":
-        raise ValueError(f"runtime.backbone_runtime = 'onnx' runs on the CPU only, but the device is {device}")
-
-    def torch_features(images: Tensor) -> dict[str, Tensor]:
-        with torch.no_grad():
-            return backbone(images.to(device, non_blocking=True))
-
-    return torch_features
-
-
-def _worker_init(worker_id: int) -> None:
-    # Each worker is one core's worth of work: no nested thread pools (the sample stream itself does
-    # not depend on these seeds; they only fix any stray use of the global generators).
-    torch.set_num_threads(1)
-    try:
-        import cv2
-
-        cv2.setNumThreads(1)
-    except Exception:  # pragma: no cover
-        pass
-    seed = torch.initial_seed() % 2**32
-    np.random.seed(seed)
-    random.seed(seed)
-    # Ctrl-C reaches the whole process group; the main process decides when to stop (after a
-    # checkpoint), so workers must not die under it mid-batch.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -556,7 +460,7 @@ class _Run:
                     num_workers=rt.num_workers,
                     persistent_workers=persistent,
                     prefetch_factor=rt.prefetch_factor,
-                    worker_init_fn=_worker_init,
+                    worker_init_fn=worker_init,
                 )
                 if "fork" in torch.multiprocessing.get_all_start_methods():
                     kwargs["multiprocessing_context"] = "fork"
@@ -716,7 +620,7 @@ class _Run:
         images = torch.cat([batch["ref_image"], batch["test_image"]]).to(dev, non_blocking=True)
         feats = self.main_features(images)
         cl = self.channels_last
-        return {k: _layout(v[:n], cl) for k, v in feats.items()}, {k: _layout(v[n:], cl) for k, v in feats.items()}
+        return {k: layout(v[:n], cl) for k, v in feats.items()}, {k: layout(v[n:], cl) for k, v in feats.items()}
 
     def _forward(self, batch: dict[str, Any], module: nn.Module) -> tuple[Tensor, dict[str, Tensor]]:
         dev = self.device
