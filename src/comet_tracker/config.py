@@ -8,10 +8,12 @@ problem). ``to_dict`` is the inverse and is what gets saved beside checkpoints a
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
 import sys
 import types
 import typing
+import warnings
 from pathlib import Path
 from typing import Any, Mapping, Optional, Sequence, TypeVar
 
@@ -95,19 +97,73 @@ def _coerce(value: Any, tp: Any, path: str) -> Any:
     return value
 
 
+def resolve_alias(cls: type, key: str, warn: bool = True) -> str:
+    """``key`` with a leading alias of ``cls`` replaced by the path it stands for.
+
+    A config class may declare ``__config_aliases__`` (alias -> dotted path of a nested field, e.g.
+    ``"box_refinement_iter"`` -> ``"algorithm.box_refinement_iter"``) and ``__config_deprecated__``
+    (aliases that warn with ``DeprecationWarning`` when used, unless ``warn`` is false). Keys that are
+    fields of ``cls`` or no alias are returned unchanged.
+    """
+    aliases = getattr(cls, "__config_aliases__", None)
+    head, dot, rest = key.partition(".")
+    if not aliases or head not in aliases or head in {f.name for f in dataclasses.fields(cls)}:
+        return key
+    if warn and head in getattr(cls, "__config_deprecated__", ()):
+        warnings.warn(f"config key {head!r} is deprecated; use {aliases[head]!r}", DeprecationWarning, stacklevel=3)
+    return aliases[head] + dot + rest
+
+
+def unknown_key_message(cls: type, unknown: Sequence[str], path: str = "") -> str:
+    """The error for keys ``cls`` does not have: close matches first, then every valid key (aliases included)."""
+    names = sorted(f.name for f in dataclasses.fields(cls) if f.init)
+    aliases = sorted(set(getattr(cls, "__config_aliases__", {})) - set(getattr(cls, "__config_deprecated__", ())))
+    close = [m for k in unknown for m in difflib.get_close_matches(k, names + aliases, n=3)]
+    where = f" in [{path}]" if path else ""
+    hint = f" (did you mean {', '.join(repr(m) for m in dict.fromkeys(close))}?)" if close else ""
+    valid = ", ".join(names) + (f"; or by flat name (an alias): {', '.join(aliases)}" if aliases else "")
+    return (f"unknown config key{'s' if len(unknown) > 1 else ''} {', '.join(repr(k) for k in unknown)}{where}"
+            f"{hint}; valid keys: {valid}")
+
+
+def _nest_aliases(cls: type, data: Mapping[str, Any]) -> dict[str, Any]:
+    """``data`` with every alias key of ``cls`` moved to the nested table its path names."""
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        parts = resolve_alias(cls, key).split(".")
+        table = out
+        for i, part in enumerate(parts[:-1]):
+            sub = table.get(part)
+            if dataclasses.is_dataclass(sub):
+                sub = to_dict(sub)
+            if sub is None:
+                sub = {}
+            if not isinstance(sub, Mapping):
+                raise ConfigError(f"{'.'.join(parts[:i + 1])}: expected a table, got {sub!r}")
+            table[part] = table = dict(sub)
+        leaf = parts[-1]
+        if leaf in table and len(parts) > 1:
+            raise ConfigError(f"{key!r}: {'.'.join(parts)} is given twice")
+        if leaf in table and isinstance(table[leaf], dict) and isinstance(value, Mapping):
+            value = {**value, **table[leaf]}
+        table[leaf] = value
+    return out
+
+
 def from_dict(cls: type[T], data: Mapping[str, Any], _path: str = "") -> T:
-    """Build dataclass ``cls`` from ``data``; unknown keys and wrong types raise ``ConfigError``."""
+    """Build dataclass ``cls`` from ``data``; unknown keys and wrong types raise ``ConfigError``.
+
+    Keys may be aliases the class declares (:func:`resolve_alias`); they fill the nested tables they stand for.
+    """
     if not isinstance(data, Mapping):
         raise ConfigError(f"{_path or cls.__name__}: expected a table, got {data!r}")
+    if getattr(cls, "__config_aliases__", None):
+        data = _nest_aliases(cls, data)
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        where = f" in [{_path}]" if _path else ""
-        raise ConfigError(
-            f"unknown config key{'s' if len(unknown) > 1 else ''} {', '.join(repr(k) for k in unknown)}{where}; "
-            f"valid keys: {', '.join(sorted(fields))}"
-        )
+        raise ConfigError(unknown_key_message(cls, unknown, _path))
     kwargs = {}
     for name, value in data.items():
         key_path = f"{_path}.{name}" if _path else name
@@ -119,30 +175,38 @@ def from_dict(cls: type[T], data: Mapping[str, Any], _path: str = "") -> T:
     return obj
 
 
-def replace(obj: T, **overrides: Any) -> T:
+def replace(obj: T, _path: str = "", **overrides: Any) -> T:
     """``dataclasses.replace`` with the same key and type checking as ``from_dict``.
 
-    Dotted keys (``"train.lr"``) reach into nested dataclasses.
+    Dotted keys (``"train.lr"``) reach into nested dataclasses; aliases the class declares
+    (:func:`resolve_alias`) stand for the paths they name. One setting given under two names is an error.
     """
     nested: dict[str, dict[str, Any]] = {}
     flat: dict[str, Any] = {}
+    named: dict[str, str] = {}
     for key, value in overrides.items():
-        head, _, rest = key.partition(".")
+        path = resolve_alias(type(obj), key)
+        if path in named:
+            raise ConfigError(f"{named[path]!r} and {key!r} both set {path}")
+        named[path] = key
+        head, _, rest = path.partition(".")
         if rest:
             nested.setdefault(head, {})[rest] = value
         else:
-            flat[key] = value
+            flat[path] = value
     data = to_dict(obj)
     for head, sub in nested.items():
-        if head not in data or not isinstance(data[head], dict):
-            raise ConfigError(f"unknown config section {head!r}")
+        if head not in data:
+            raise ConfigError(f"unknown config section: {unknown_key_message(type(obj), [head], _path)}")
+        if not isinstance(data[head], dict):
+            raise ConfigError(f"{_path + '.' if _path else ''}{head}: not a section, cannot set {head}.{next(iter(sub))}")
         child = getattr(obj, head)
-        data[head] = to_dict(replace(child, **sub))
+        data[head] = to_dict(replace(child, _path=f"{_path}.{head}" if _path else head, **sub))
     for key, value in flat.items():
         if dataclasses.is_dataclass(value):
             value = to_dict(value)
         data[key] = value
-    return from_dict(type(obj), data)
+    return from_dict(type(obj), data, _path=_path)
 
 
 def to_dict(obj: Any) -> Any:
