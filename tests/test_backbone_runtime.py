@@ -146,9 +146,9 @@ def test_trackers_of_one_process_share_one_backbone_runner(tmp_path):
     from comet_tracker import load_tracker
     from comet_tracker.track import loading
 
-    a = load_tracker("comet-lite0", use_iou_net=False, backbone_backend="torch")
-    b = load_tracker("comet-lite0", use_iou_net=False, backbone_backend="torch")
-    c = load_tracker("comet-lite0", use_iou_net=False, backbone_backend="torch", backbone_max_batch=4)
+    a = load_tracker("comet-lite0", use_iou_net=False, backbone_runtime="torch")
+    b = load_tracker("comet-lite0", use_iou_net=False, backbone_runtime="torch")
+    c = load_tracker("comet-lite0", use_iou_net=False, backbone_runtime="torch", backbone_max_batch=4)
     assert a.backbone is b.backbone and c.backbone is not a.backbone and c.backbone.max_batch == 4
     # both track independently from the shared runner
     img = np.random.default_rng(0).integers(0, 255, (120, 160, 3), dtype=np.uint8)
@@ -166,5 +166,5 @@ def test_trackers_of_one_process_share_one_backbone_runner(tmp_path):
     kept = c.backbone
     del c
     gc.collect()
-    d = load_tracker("comet-lite0", use_iou_net=False, backbone_backend="torch", backbone_max_batch=4)
+    d = load_tracker("comet-lite0", use_iou_net=False, backbone_runtime="torch", backbone_max_batch=4)
     assert d.backbone is kept

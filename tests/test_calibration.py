@@ -122,7 +122,7 @@ def tiny_data(tmp_path_factory):
 @pytest.fixture(scope="module")
 def lite_tracker():
     # torch backends: no ONNX export in the test run (the computation is the same)
-    label, tracker = cal.load_model("comet-lite0", backbone_backend="torch", head_backend="torch")
+    label, tracker = cal.load_model("comet-lite0", backbone_runtime="torch", head_backend="torch")
     yield label, tracker
     tracker.close()
 

@@ -30,7 +30,6 @@ FUNCTION_CAPS = {
     "demo.py:run_demo": 85,
     "eval/report.py:_tables": 125,
     "eval/execution.py:_run_parallel": 97,
-    "track/config.py:__post_init__": 110,  # one validation per field, in field order
     "track/refine.py:refine_boxes": 106,  # Algorithm 2, one documented algorithm
     "track/tracker.py:_track": 150,  # one frame of ATOM/COMET, in the order the module docstring gives
 }

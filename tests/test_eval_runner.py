@@ -400,11 +400,15 @@ def test_cli_eval_set_overrides_reach_the_tracker_and_are_recorded(folder_data, 
     settings = json.loads((d / "settings.json").read_text())
     assert settings["overrides"] == {"use_iou_net": False, "lost_motion_model": "constant_velocity"}
     resolved = json.loads((d / "tracker_config.json").read_text())
-    assert resolved["use_iou_net"] is False and resolved["lost_motion_model"] == "constant_velocity"
+    assert resolved["algorithm"]["use_iou_net"] is False and resolved["extensions"]["lost_motion_model"] == "constant_velocity"
     capsys.readouterr()
     # other overrides into the same folder would mix results: refused
     assert _eval(folder_data, out, "--sequences", "a", "--set", "use_iou_net=false", tracker="comet-lite0") == 1
     assert "already holds results" in capsys.readouterr().err
+    # the same overrides by grouped path (flat names are their aliases) resume the folder
+    assert _eval(folder_data, out, "--sequences", "a", "--set", "algorithm.use_iou_net=false",
+                 "--set", "extensions.lost_motion_model=constant_velocity", tracker="comet-lite0") == 0
+    capsys.readouterr()
     # a misspelt field and an OpenCV peer are clear errors
     assert _eval(folder_data, tmp_path / "o2", "--set", "lost_motion=none", "--set", "use_iou_net=false",
                  tracker="comet-lite0") == 1

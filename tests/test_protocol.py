@@ -13,7 +13,7 @@ from comet_tracker.track.tracker import TrackOutput as TrackerTrackOutput
 def test_one_track_output_type_and_every_tracker_follows_the_protocol(lite0):
     assert ResultsTrackOutput is TrackOutput and TrackerTrackOutput is TrackOutput
     img = np.random.default_rng(0).integers(0, 255, (96, 128, 3), dtype=np.uint8)
-    comet = Tracker(lite0, None, TrackerConfig(use_iou_net=False, backbone_backend="torch"))
+    comet = Tracker(lite0, None, TrackerConfig(use_iou_net=False, backbone_runtime="torch"))
     for tracker in (comet, create_peer("csrt")):
         assert isinstance(tracker, SingleObjectTracker)
         tracker.initialize(img, (40, 30, 16, 12))

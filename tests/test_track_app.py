@@ -231,7 +231,7 @@ def test_results_are_never_touched_before_the_new_run_is_valid(tmp_path, heads, 
     before = (out / "boxes.txt").read_text()
     run = json.loads((out / "run.json").read_text())
     assert run["status"] == "complete" and run["frames"] == 6 and run["model"] == str(heads["full"])
-    assert run["tracker_config"]["use_iou_net"] is True and "comet_tracker" in run
+    assert run["tracker_config"]["algorithm"]["use_iou_net"] is True and "comet_tracker" in run
     capsys.readouterr()
     # a re-run into the same folder is refused, with or without a valid --init, and touches nothing
     for extra in (["--init", "1,2,0,4"], ["--init", "999,999,5,5", "--force"], [], ["--model", "atom"]):
@@ -244,7 +244,7 @@ def test_results_are_never_touched_before_the_new_run_is_valid(tmp_path, heads, 
     # --force replaces them, and run.json says which model wrote them
     assert _track(tmp_path / "seq", out, heads["classifier"], "--force") == 0
     run = json.loads((out / "run.json").read_text())
-    assert run["model"] == str(heads["classifier"]) and run["tracker_config"]["use_iou_net"] is False
+    assert run["model"] == str(heads["classifier"]) and run["tracker_config"]["algorithm"]["use_iou_net"] is False
     np.testing.assert_allclose(read_rows(out / "boxes.txt")[0][0], gt[0])
 
 
@@ -278,7 +278,7 @@ def test_the_tracker_refuses_a_sub_pixel_box_naming_it():
     from comet_tracker.track.tracker import Tracker, TrackerConfig
 
     tracker = Tracker(build_backbone("efficientnet_lite0", weights=None), None,
-                      TrackerConfig(use_iou_net=False, backbone_backend="torch"))
+                      TrackerConfig(use_iou_net=False, backbone_runtime="torch"))
     image = np.zeros((64, 64, 3), np.uint8)
     with pytest.raises(ValueError, match=r"box_xywh: width and height must be at least 1 px, got \[10.0, 10.0, 1e-300"):
         tracker.initialize(image, [10, 10, 1e-300, 5])

@@ -361,7 +361,7 @@ def test_classifier_follows_a_textured_target_and_loses_it_when_removed(lite0):
     from comet_tracker.track.tracker import Tracker
 
     frames, boxes = synthetic_frames(32, remove_from=24)
-    tracker = Tracker(lite0, None, TrackerConfig(use_iou_net=False, backbone_backend="torch", debug=1))
+    tracker = Tracker(lite0, None, TrackerConfig(use_iou_net=False, backbone_runtime="torch", debug=1))
     tracker.initialize(frames[0], boxes[0])
     gt_centres = boxes[:, :2] + boxes[:, 2:] / 2
     for t in range(1, 24):

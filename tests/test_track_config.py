@@ -8,6 +8,8 @@ import pytest
 from comet_tracker.config import ConfigError, dump_toml, replace, to_dict
 from comet_tracker.track.config import (
     ATOM_PARAMETER_NAMES,
+    DEPRECATED_ALIASES,
+    TRACKER_CONFIG_ALIASES,
     TrackerConfig,
     load_tracker_config,
     tracker_config_from_dict,
@@ -81,7 +83,7 @@ SPEC_DEFAULTS = {
     "cle_objective": "half_squared_norm",
     "topk_weighting": "mean",
     "rescore_after_last_step": False,
-    "backbone_backend": "auto",
+    "backbone_runtime": "auto",
 }
 
 
@@ -107,9 +109,9 @@ def test_augmentation_defaults_are_atoms():
 
 
 def test_atom_parameter_map_is_complete_and_points_at_fields():
-    fields = {f.name for f in dataclasses.fields(TrackerConfig)}
+    fields = set(TRACKER_CONFIG_ALIASES) - set(DEPRECATED_ALIASES)  # the flat names
     spec_names = set(SPEC_DEFAULTS) - {"classifier_feature", "normalize_power", "cle_step", "cle_objective",
-                                       "topk_weighting", "rescore_after_last_step", "backbone_backend",
+                                       "topk_weighting", "rescore_after_last_step", "backbone_runtime",
                                        "displacement_scale", "response_activation_alpha"}
     spec_names |= {"use_gpu", "augmentation", "dispalcement_scale", "features"}
     assert spec_names <= set(ATOM_PARAMETER_NAMES)

@@ -34,7 +34,7 @@ def occluded_pass(n: int = 34, hidden=range(10, 20), step: float = 6.0, seed: in
 
 
 def run(lite0, model: str, frames, boxes):
-    cfg = TrackerConfig(backbone_backend="torch", use_iou_net=False, lost_motion_model=model, seed=0)
+    cfg = TrackerConfig(backbone_runtime="torch", use_iou_net=False, lost_motion_model=model, seed=0)
     cfg = replace(cfg, **{"augmentation.rotate": [10.0], "augmentation.blur": [[2.0, 2.0]], "augmentation.dropout_count": 2})
     tr = Tracker(lite0, None, cfg)
     tr.initialize(frames[0], boxes[0])
@@ -69,7 +69,7 @@ def test_search_region_follows_the_velocity_through_an_occlusion(lite0):
 
 def test_velocity_is_measured_on_tracked_frames_only(lite0):
     frames, boxes = occluded_pass(n=10, hidden=())
-    cfg = TrackerConfig(backbone_backend="torch", use_iou_net=False, lost_motion_model="constant_velocity",
+    cfg = TrackerConfig(backbone_runtime="torch", use_iou_net=False, lost_motion_model="constant_velocity",
                         velocity_momentum=0.5, seed=0)
     cfg = replace(cfg, **{"augmentation.rotate": [10.0], "augmentation.blur": [[2.0, 2.0]], "augmentation.dropout_count": 2})
     tr = Tracker(lite0, None, cfg)
@@ -90,7 +90,7 @@ def test_velocity_is_measured_on_tracked_frames_only(lite0):
 
 def test_extrapolation_stops_after_max_frames(lite0):
     frames, boxes = occluded_pass(n=6, hidden=())
-    cfg = TrackerConfig(backbone_backend="torch", use_iou_net=False, lost_motion_model="constant_velocity",
+    cfg = TrackerConfig(backbone_runtime="torch", use_iou_net=False, lost_motion_model="constant_velocity",
                         max_extrapolation_frames=2, velocity_momentum=1.0, seed=0)
     cfg = replace(cfg, **{"augmentation.rotate": [10.0], "augmentation.blur": [[2.0, 2.0]], "augmentation.dropout_count": 2})
     tr = Tracker(lite0, None, cfg)

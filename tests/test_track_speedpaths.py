@@ -268,7 +268,7 @@ def light_config(**overrides):
     from comet_tracker.config import replace
     from comet_tracker.track.config import TrackerConfig
 
-    cfg = TrackerConfig(backbone_backend="torch", train_skipping=3, **overrides)
+    cfg = TrackerConfig(backbone_runtime="torch", train_skipping=3, **overrides)
     return replace(cfg, **{"augmentation.rotate": [10.0], "augmentation.blur": [[2.0, 2.0]], "augmentation.dropout_count": 2})
 
 

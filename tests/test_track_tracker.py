@@ -39,7 +39,7 @@ def frames_with_target(n: int = 8, size=(240, 320), box=(120.0, 100.0, 24.0, 20.
 
 def quick(**overrides) -> TrackerConfig:
     """Defaults with a lighter first frame (fewer augmentations) for robustness tests."""
-    cfg = TrackerConfig(backbone_backend="torch", **overrides)
+    cfg = TrackerConfig(backbone_runtime="torch", **overrides)
     return replace(cfg, **{"augmentation.rotate": [10.0], "augmentation.blur": [[2.0, 2.0]], "augmentation.dropout_count": 2})
 
 
@@ -253,7 +253,7 @@ def test_load_tracker_from_a_checkpoint_applies_card_and_overrides(tmp_path, ran
 
     path = tmp_path / "head.safetensors"
     save_head(random_head, path, card={"tracker": {"iounet_k": 5, "box_refinement_iter": 2}})
-    tr = load_tracker(path, backbone_backend="torch", box_refinement_iter=4)
+    tr = load_tracker(path, backbone_runtime="torch", box_refinement_iter=4)
     assert tr.config.iounet_k == 5 and tr.config.box_refinement_iter == 4
     assert tr.head is not None and tr.name == "head"
     frames, boxes = frames_with_target(2)
@@ -292,7 +292,7 @@ def test_comet_lite0_without_shipped_weights_fails_clearly():
     with pytest.raises(FileNotFoundError, match="comet-lite0.*not installed"):
         load_tracker("comet-lite0")
     # the classifier-only tracker needs no head file
-    tr = load_tracker("comet-lite0", use_iou_net=False, backbone_backend="torch")
+    tr = load_tracker("comet-lite0", use_iou_net=False, backbone_runtime="torch")
     assert tr.head is None
 
 

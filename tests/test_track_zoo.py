@@ -69,7 +69,7 @@ def test_bundled_head_sha256_is_verified(monkeypatch, tmp_path):
     monkeypatch.setattr(zoo, "bundled_weight_path", lambda name: tmp_path / "weights" / name)
     good = zoo.ZooEntry("test-lite0", "test", "comet", "efficientnet_lite0", head_file="test-head.safetensors", head_sha256=digest)
     monkeypatch.setitem(zoo.ZOO, good.name, good)
-    tr = load_tracker("test-lite0", backbone_backend="torch")
+    tr = load_tracker("test-lite0", backbone_runtime="torch")
     assert tr.name == "test-lite0" and tr.head is not None
     bad = zoo.ZooEntry("bad-lite0", "test", "comet", "efficientnet_lite0", head_file="test-head.safetensors", head_sha256="0" * 64)
     monkeypatch.setitem(zoo.ZOO, bad.name, bad)

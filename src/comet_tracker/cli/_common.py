@@ -3,7 +3,8 @@ from __future__ import annotations
 
 from typing import Any, Optional, Sequence
 
-TRACKER_SET_HELP = "override a TrackerConfig field for this run, repeatable (TOML value syntax, e.g. lost_motion_model=none)"
+TRACKER_SET_HELP = ("override a TrackerConfig setting for this run, repeatable (TOML value syntax; grouped path or flat name, "
+                    "e.g. algorithm.box_refinement_iter=3 or lost_motion_model=none)")
 
 
 def csv_list(text: str) -> list[str]:

@@ -116,7 +116,9 @@ class TrackerSpec:
         """The same recipe with the tracker's own random seed set (COMET-family ``seed`` setting)."""
         if self.kind == "peer":
             return self
-        extra = tuple((k, v) for k, v in self.overrides if k != "seed")
+        from ..track.config import grouped_path
+
+        extra = tuple((k, v) for k, v in self.overrides if grouped_path(k) != "runtime.seed")
         return dataclasses.replace(self, overrides=extra + (("seed", int(seed)),))
 
     def __call__(self) -> Any:
@@ -204,6 +206,16 @@ def _holds_results(folder: Path, sequences: Seq[Sequence]) -> bool:
     return any(find_results(folder, s.name) for s in sequences)
 
 
+def _comparable(key: str, value: Any) -> Any:
+    """A ``settings.json`` value as resume compares it: ``overrides`` by grouped path, so a folder made
+    with flat ``TrackerConfig`` names (``--set box_refinement_iter=3``) resumes with the grouped ones."""
+    if key == "overrides" and isinstance(value, Mapping):
+        from ..track.config import canonical_overrides
+
+        return canonical_overrides(value)
+    return value
+
+
 def _check_settings(folder: Path, settings: dict[str, Any], old: Optional[dict[str, Any]],
                     sequences: Seq[Sequence], root: Path, name_of: Mapping[str, str]) -> None:
     """Refuse to resume into ``folder`` when its results were made with other settings or other data
@@ -214,7 +226,7 @@ def _check_settings(folder: Path, settings: dict[str, Any], old: Optional[dict[s
     """
     if old is None or not _holds_results(folder, sequences):
         return
-    diff = [k for k in _SETTINGS_KEYS if k in old and old[k] != settings[k]]
+    diff = [k for k in _SETTINGS_KEYS if k in old and _comparable(k, old[k]) != _comparable(k, settings[k])]
     if diff:
         what = ", ".join(f"{k} {old[k]!r} (now {settings[k]!r})" for k in diff)
         out = name_of.get("output", "output")

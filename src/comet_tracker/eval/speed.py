@@ -46,6 +46,7 @@ import torch
 from ..config import parse_overrides
 from ..data.sequence import read_image
 from ..hardware import cpu_isa, cpu_model, system_info
+from ..track.config import canonical_overrides
 from ..track.tracker import StageTimings, Tracker, load_tracker
 
 __all__ = ["PassResult", "SequenceBench", "BenchReport", "run_bench", "format_report", "system_info", "cpu_model",
@@ -355,7 +356,7 @@ def load_bench_tracker(model: str, device: str, folder: Path, **overrides: Any) 
         tracker = load_tracker(target, device, **overrides)
 
     def make(**more: Any) -> Tracker:
-        return load_tracker(target, device, **{**overrides, **more})
+        return load_tracker(target, device, **{**canonical_overrides(overrides), **canonical_overrides(more)})
 
     return tracker, note, make
 
@@ -392,8 +393,8 @@ def run_bench(
         torch.set_num_threads(threads)
     overrides: dict[str, Any] = {}
     if threads is not None:
-        overrides["backbone_threads"] = threads
-    overrides.update(tracker_overrides or {})
+        overrides["runtime.backbone_threads"] = threads
+    overrides.update(canonical_overrides(tracker_overrides or {}))
     with tempfile.TemporaryDirectory(prefix="comet-bench-") as tmp:
         folder = Path(tmp)
         log(f"loading {model} on {device} ...")

@@ -1,27 +1,47 @@
-"""``TrackerConfig``: every online-tracking parameter of ATOM and COMET as one frozen dataclass.
+"""``TrackerConfig``: every online-tracking parameter of ATOM and COMET, as nested frozen dataclasses.
 
-The fields are ATOM's ``parameter/atom/default.py`` (docs/design.md §5.8) under their exact, correctly spelled
-names (``displacement_scale``, not pytracking's ``dispalcement_scale``), the defaults the ATOM code
-reads without setting them, and COMET's additions for Algorithm 2 (docs/design.md §4.3; docs/decisions.md
-D5, D6, D9, D10, D12, D13). ``ATOM_PARAMETER_NAMES`` maps every pytracking parameter name to the field (or argument)
-that carries it here, so nothing of ATOM is silently missing.
+The settings come in three groups (docs/design.md §2.5): :class:`AlgorithmConfig`
+(``TrackerConfig.algorithm``: the paper's and ATOM's algorithm), :class:`ExtensionsConfig`
+(``.extensions``: additions beyond the paper, each off by default) and :class:`RuntimeConfig`
+(``.runtime``: how the computation is executed, and diagnostics). The algorithm's fields are ATOM's
+``parameter/atom/default.py`` (docs/design.md §5.8) under their exact, correctly spelled names
+(``displacement_scale``, not pytracking's ``dispalcement_scale``), the defaults the ATOM code reads
+without setting them, and COMET's additions for Algorithm 2 (docs/design.md §4.3; docs/decisions.md
+D5, D6, D9, D10, D12, D13). ``ATOM_PARAMETER_NAMES`` maps every pytracking parameter name to the field (or
+argument) that carries it here, so nothing of ATOM is silently missing.
+
+Every field is also reachable by its flat name, an alias of its grouped path kept for compatibility
+(:data:`TRACKER_CONFIG_ALIASES`: ``box_refinement_iter`` is ``algorithm.box_refinement_iter``): reading
+(``cfg.box_refinement_iter``), constructing (``TrackerConfig(box_refinement_iter=3)``), overriding
+(:func:`comet_tracker.config.replace`, ``--set``) and loading (zoo presets, model cards, state files, old
+flat ``tracker_config.json`` files). ``backbone_backend`` is a deprecated alias of
+``runtime.backbone_runtime`` (the name training uses).
 
 Configs load from TOML with :func:`load_tracker_config` (unknown keys and wrong types are errors that
 name the key) and are changed with :func:`comet_tracker.config.replace` (dotted keys reach
-``augmentation.*``).
+``algorithm.*``, ``algorithm.augmentation.*``, ...).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal, Mapping, Optional
 
-from ..config import ConfigError, load_toml, replace
+from ..config import ConfigError, load_toml, replace, resolve_alias, unknown_key_message
+from .atom_parameters import ATOM_PARAMETER_NAMES
 
 __all__ = [
     "AugmentationConfig",
+    "AlgorithmConfig",
+    "ExtensionsConfig",
+    "RuntimeConfig",
     "TrackerConfig",
+    "TRACKER_CONFIG_ALIASES",
+    "DEPRECATED_ALIASES",
+    "grouped_path",
+    "canonical_overrides",
     "round_crop_size",
     "ATOM_PARAMETER_NAMES",
     "load_tracker_config",
@@ -87,9 +107,11 @@ def _count(name: str, v: int, minimum: int = 0) -> None:
         raise ConfigError(f"{name}: expected an integer >= {minimum}, got {v!r}")
 
 
+
 @dataclass(frozen=True)
-class TrackerConfig:
-    """ATOM's online tracker (docs/design.md §2, §5) with COMET's refinement (paper Algorithm 2, §4.3).
+class AlgorithmConfig:
+    """The paper's tracker: ATOM's online tracker (docs/design.md §2, §5) with COMET's refinement
+    (paper Algorithm 2, §4.3); ``TrackerConfig.algorithm``.
 
     Search region and crop
         max_image_sample_size, min_image_sample_size: bounds on the crop area in crop pixels^2
@@ -157,6 +179,144 @@ class TrackerConfig:
         rescore_after_last_step: rank the final boxes by a fresh forward pass instead of the last
             in-loop scores (docs/decisions.md D10; False = Algorithm 2 / ATOM).
         maximal_aspect_ratio: refined boxes with ``w/h`` outside ``(1/r, r)`` are dropped.
+
+    """
+
+    # -- search region and crop
+    max_image_sample_size: float = float((18 * 16) ** 2)
+    min_image_sample_size: float = float((18 * 16) ** 2)
+    search_area_scale: float = 5.0
+    search_area_shape: Literal["square"] = "square"
+    feature_size_odd: bool = False
+    scale_factors: tuple[float, ...] = (1.0,)
+    # -- classifier features and model
+    classifier_feature: Literal["block4", "block3"] = "block4"
+    normalize_power: float = 2.0
+    kernel_size: tuple[int, int] = (4, 4)
+    compressed_dim: int = 64
+    filter_reg: float = 1e-1
+    projection_reg: float = 1e-4
+    use_projection_matrix: bool = True
+    update_projection_matrix: bool = True
+    proj_init_method: Literal["randn", "pca"] = "randn"
+    filter_init_method: Literal["randn", "zeros"] = "randn"
+    projection_activation: Literal["none", "relu", "elu", "mlu"] = "none"
+    projection_activation_alpha: float = 0.0
+    response_activation: Literal["none", "relu", "elu", "mlu"] = "mlu"
+    response_activation_alpha: float = 0.05
+    # -- optimisation
+    init_GN_iter: int = 6
+    init_CG_iter: int = 60
+    post_init_CG_iter: int = 0
+    CG_iter: int = 5
+    train_skipping: int = 10
+    fletcher_reeves: bool = False
+    standard_alpha: bool = True
+    CG_forgetting_rate: Optional[float] = None
+    # -- sample memory and labels
+    learning_rate: float = 0.01
+    hard_negative_learning_rate: float = 0.02
+    hard_negative_CG_iter: int = 5
+    init_samples_minimum_weight: float = 0.25
+    sample_memory_size: int = 250
+    output_sigma_factor: float = 1.0 / 4.0
+    # -- first-frame augmentation
+    use_augmentation: bool = True
+    augmentation: AugmentationConfig = field(default_factory=AugmentationConfig)
+    augmentation_expansion_factor: float = 2.0
+    random_shift_factor: float = 1.0 / 3.0
+    # -- windows and score map
+    feature_window: bool = False
+    window_output: bool = False
+    score_upsample_factor: float = 1.0
+    score_interpolation: Literal["fourier", "bicubic"] = "fourier"
+    # -- localisation
+    use_classifier: bool = True
+    advanced_localization: bool = True
+    target_not_found_threshold: float = 0.25
+    distractor_threshold: float = 0.8
+    hard_negative_threshold: float = 0.5
+    target_neighborhood_scale: float = 2.2
+    displacement_scale: float = 0.8
+    use_iounet_pos_for_learning: bool = True
+    # -- box refinement (ATOM IoU-Net / COMET Algorithm 2)
+    use_iou_net: bool = True
+    update_scale_when_uncertain: bool = True
+    iounet_augmentation: bool = False
+    num_init_random_boxes: int = 9
+    box_jitter_pos: float = 0.1
+    box_jitter_sz: float = 0.5
+    box_refinement_iter: int = 5
+    box_refinement_step_length: float = 1.0
+    box_refinement_step_decay: float = 1.0
+    cle_step: float = 1.0
+    cle_objective: Literal["half_squared_norm", "l1", "sum"] = "half_squared_norm"
+    iounet_k: int = 3
+    topk_weighting: Literal["mean", "iou"] = "mean"
+    rescore_after_last_step: bool = False
+    maximal_aspect_ratio: float = 6.0
+
+    def __post_init__(self) -> None:
+        for name in ("max_image_sample_size", "min_image_sample_size", "search_area_scale", "normalize_power",
+                     "augmentation_expansion_factor", "score_upsample_factor", "output_sigma_factor",
+                     "target_neighborhood_scale", "displacement_scale", "maximal_aspect_ratio",
+                     "box_refinement_step_decay"):
+            _positive(name, float(getattr(self, name)))
+        for name in ("filter_reg", "projection_reg", "random_shift_factor", "box_jitter_pos", "box_jitter_sz",
+                     "box_refinement_step_length", "cle_step", "target_not_found_threshold",
+                     "distractor_threshold", "hard_negative_threshold", "projection_activation_alpha"):
+            _positive(name, float(getattr(self, name)), allow_zero=True)
+        if self.response_activation in ("elu", "mlu"):
+            _positive("response_activation_alpha", float(self.response_activation_alpha))
+        if self.projection_activation in ("elu", "mlu"):
+            _positive("projection_activation_alpha", float(self.projection_activation_alpha))
+        if self.min_image_sample_size > self.max_image_sample_size:
+            raise ConfigError(
+                f"min_image_sample_size ({self.min_image_sample_size}) must not exceed "
+                f"max_image_sample_size ({self.max_image_sample_size})"
+            )
+        if self.augmentation_expansion_factor < 1.0:
+            raise ConfigError(f"augmentation_expansion_factor: expected >= 1, got {self.augmentation_expansion_factor!r}")
+        if self.score_upsample_factor < 1.0 / 16:
+            raise ConfigError(f"score_upsample_factor: expected >= 1/16, got {self.score_upsample_factor!r}")
+        for name in ("init_GN_iter", "init_CG_iter", "post_init_CG_iter", "CG_iter", "hard_negative_CG_iter",
+                     "num_init_random_boxes", "box_refinement_iter"):
+            _count(name, getattr(self, name))
+        for name in ("compressed_dim", "train_skipping", "iounet_k"):
+            _count(name, getattr(self, name), minimum=1)
+        if self.init_GN_iter > 0 and self.init_CG_iter % self.init_GN_iter != 0:
+            raise ConfigError(
+                f"init_CG_iter ({self.init_CG_iter}) must be a multiple of init_GN_iter ({self.init_GN_iter}): "
+                "the CG iterations are split evenly over the Gauss-Newton steps"
+            )
+        if len(self.kernel_size) != 2 or any(isinstance(k, bool) or k < 1 for k in self.kernel_size):
+            raise ConfigError(f"kernel_size: expected two positive integers, got {self.kernel_size!r}")
+        if tuple(self.scale_factors) != (1.0,):
+            # ATOM searches a single scale: the IoU head estimates the size. Several classifier scales
+            # would need a per-scale crop batch that the COMET head never consumes.
+            raise ConfigError(f"scale_factors: only (1.0,) is supported (scale comes from the IoU head), got {self.scale_factors!r}")
+        lr_ok = 0.0 < self.learning_rate <= 1.0 and 0.0 < self.hard_negative_learning_rate <= 1.0
+        if not lr_ok:
+            raise ConfigError(
+                "learning_rate and hard_negative_learning_rate: expected values in (0, 1], got "
+                f"{self.learning_rate!r} and {self.hard_negative_learning_rate!r}"
+            )
+        if not (0.0 <= self.init_samples_minimum_weight < 1.0):
+            raise ConfigError(f"init_samples_minimum_weight: expected a value in [0, 1), got {self.init_samples_minimum_weight!r}")
+        if self.CG_forgetting_rate is not None and not (0.0 < self.CG_forgetting_rate <= 1.0):
+            raise ConfigError(f"CG_forgetting_rate: expected None or a value in (0, 1], got {self.CG_forgetting_rate!r}")
+        n_init = self.augmentation.num_samples if self.use_augmentation else 1
+        if self.sample_memory_size <= n_init:
+            raise ConfigError(
+                f"sample_memory_size ({self.sample_memory_size}) must exceed the {n_init} first-frame samples"
+            )
+        if self.maximal_aspect_ratio < 1.0:
+            raise ConfigError(f"maximal_aspect_ratio: expected >= 1, got {self.maximal_aspect_ratio!r}")
+
+
+@dataclass(frozen=True)
+class ExtensionsConfig:
+    """Additions beyond the paper and ATOM; ``TrackerConfig.extensions``. Each default is their behaviour.
 
     Scale-drift safeguards (beyond the paper and ATOM; the defaults are their behaviour: the refined
     box's size replaces the target size on every frame)
@@ -236,112 +396,10 @@ class TrackerConfig:
             ``state_lost_below`` is not learnt from (no classifier memory sample, no hard-negative
             update, no re-detection template), whatever the classifier's flag: a patch over the
             target, or a look-alike the tracker slid onto, does not become the target's appearance.
-
-    Runtime (how the same computation is executed; none changes the algorithm)
-        backbone_backend: ``"auto"`` (ONNX Runtime on CPU when it works), ``"onnx"`` or ``"torch"``.
-        backbone_threads: ONNX Runtime intra-op threads of the backbone (``None``: the usable cores,
-            at most 4 and at most torch's thread count; see ``scheduling.default_backbone_threads``).
-        backbone_max_batch: run the first frame's augmented crops through the backbone in chunks of
-            this many (``None``: one batch). ONNX Runtime keeps the memory of the largest batch it
-            ran for the session's life: one batch of ~30 crops pins ~600 MB, chunks of 2 ~25 MB, for
-            ~5 % more initialisation time. Same features either way.
-        head_backend: the head's per-frame test stream (``test_features``) in ONNX Runtime
-            (``"auto"``: when it imports and matches eager torch within 1e-5; ``"onnx"``; ``"torch"``).
-        closed_form_box_gradients: the refinement's IoU and CLE box gradients in closed form
-            (:mod:`comet_tracker.models.box_gradients`) instead of two autograd passes; equal up to
-            float rounding. Heads that do not support it use autograd.
-        overlap_stages: run independent work on a second thread: the head's test stream while the
-            classifier localises, and a frame's sample-memory update and (every ``train_skipping``-th
-            or hard-negative frame) filter CG while the next frame is cropped and run through the
-            backbone (the filter is first needed to score that frame). Results are identical to the
-            sequential order.
-        small_op_threads: torch intra-op threads while the crop, the classifier and the refinement run (their
-            tensors are small: threading them gains little on an idle CPU and costs many times the
-            work when the cores are shared, as OpenMP workers spin-wait for descheduled peers);
-            ``None`` keeps torch's setting. The backbone keeps the process's thread count.
-            The setting is process-wide while a frame is processed.
-        seed: seed of the tracker's random draws (augmentation shifts, dropout, box jitter, filter
-            init); ``None`` draws a fresh seed per initialisation.
-        debug, visualization: keep per-frame diagnostics (``Tracker.debug_info``); no windows are opened.
     """
 
-    # -- diagnostics
-    debug: int = 0
-    visualization: bool = False
-    # -- search region and crop
-    max_image_sample_size: float = float((18 * 16) ** 2)
-    min_image_sample_size: float = float((18 * 16) ** 2)
-    search_area_scale: float = 5.0
-    search_area_shape: Literal["square"] = "square"
-    feature_size_odd: bool = False
-    scale_factors: tuple[float, ...] = (1.0,)
-    # -- classifier features and model
-    classifier_feature: Literal["block4", "block3"] = "block4"
-    normalize_power: float = 2.0
-    kernel_size: tuple[int, int] = (4, 4)
-    compressed_dim: int = 64
-    filter_reg: float = 1e-1
-    projection_reg: float = 1e-4
-    use_projection_matrix: bool = True
-    update_projection_matrix: bool = True
-    proj_init_method: Literal["randn", "pca"] = "randn"
-    filter_init_method: Literal["randn", "zeros"] = "randn"
-    projection_activation: Literal["none", "relu", "elu", "mlu"] = "none"
-    projection_activation_alpha: float = 0.0
-    response_activation: Literal["none", "relu", "elu", "mlu"] = "mlu"
-    response_activation_alpha: float = 0.05
-    # -- optimisation
-    init_GN_iter: int = 6
-    init_CG_iter: int = 60
-    post_init_CG_iter: int = 0
-    CG_iter: int = 5
-    train_skipping: int = 10
-    fletcher_reeves: bool = False
-    standard_alpha: bool = True
-    CG_forgetting_rate: Optional[float] = None
+    # -- asynchronous filter update (beyond the paper)
     filter_update_delay: int = 0
-    # -- sample memory and labels
-    learning_rate: float = 0.01
-    hard_negative_learning_rate: float = 0.02
-    hard_negative_CG_iter: int = 5
-    init_samples_minimum_weight: float = 0.25
-    sample_memory_size: int = 250
-    output_sigma_factor: float = 1.0 / 4.0
-    # -- first-frame augmentation
-    use_augmentation: bool = True
-    augmentation: AugmentationConfig = field(default_factory=AugmentationConfig)
-    augmentation_expansion_factor: float = 2.0
-    random_shift_factor: float = 1.0 / 3.0
-    # -- windows and score map
-    feature_window: bool = False
-    window_output: bool = False
-    score_upsample_factor: float = 1.0
-    score_interpolation: Literal["fourier", "bicubic"] = "fourier"
-    # -- localisation
-    use_classifier: bool = True
-    advanced_localization: bool = True
-    target_not_found_threshold: float = 0.25
-    distractor_threshold: float = 0.8
-    hard_negative_threshold: float = 0.5
-    target_neighborhood_scale: float = 2.2
-    displacement_scale: float = 0.8
-    use_iounet_pos_for_learning: bool = True
-    # -- box refinement (ATOM IoU-Net / COMET Algorithm 2)
-    use_iou_net: bool = True
-    update_scale_when_uncertain: bool = True
-    iounet_augmentation: bool = False
-    num_init_random_boxes: int = 9
-    box_jitter_pos: float = 0.1
-    box_jitter_sz: float = 0.5
-    box_refinement_iter: int = 5
-    box_refinement_step_length: float = 1.0
-    box_refinement_step_decay: float = 1.0
-    cle_step: float = 1.0
-    cle_objective: Literal["half_squared_norm", "l1", "sum"] = "half_squared_norm"
-    iounet_k: int = 3
-    topk_weighting: Literal["mean", "iou"] = "mean"
-    rescore_after_last_step: bool = False
-    maximal_aspect_ratio: float = 6.0
     # -- scale-drift safeguards (beyond the paper)
     size_update_rate: float = 1.0
     size_update_iou_weighting: bool = False
@@ -371,65 +429,9 @@ class TrackerConfig:
     state_tracked_above: float = 0.8
     state_gates_learning: bool = False
     redetect_on_state: bool = False
-    # -- runtime
-    backbone_backend: Literal["auto", "onnx", "torch"] = "auto"
-    backbone_threads: Optional[int] = None
-    backbone_max_batch: Optional[int] = 2
-    head_backend: Literal["auto", "onnx", "torch"] = "auto"
-    closed_form_box_gradients: bool = True
-    overlap_stages: bool = True
-    small_op_threads: Optional[int] = 1
-    seed: Optional[int] = 0
 
     def __post_init__(self) -> None:
-        for name in ("max_image_sample_size", "min_image_sample_size", "search_area_scale", "normalize_power",
-                     "augmentation_expansion_factor", "score_upsample_factor", "output_sigma_factor",
-                     "target_neighborhood_scale", "displacement_scale", "maximal_aspect_ratio",
-                     "box_refinement_step_decay"):
-            _positive(name, float(getattr(self, name)))
-        for name in ("filter_reg", "projection_reg", "random_shift_factor", "box_jitter_pos", "box_jitter_sz",
-                     "box_refinement_step_length", "cle_step", "target_not_found_threshold",
-                     "distractor_threshold", "hard_negative_threshold", "projection_activation_alpha"):
-            _positive(name, float(getattr(self, name)), allow_zero=True)
-        if self.response_activation in ("elu", "mlu"):
-            _positive("response_activation_alpha", float(self.response_activation_alpha))
-        if self.projection_activation in ("elu", "mlu"):
-            _positive("projection_activation_alpha", float(self.projection_activation_alpha))
-        if self.min_image_sample_size > self.max_image_sample_size:
-            raise ConfigError(
-                f"min_image_sample_size ({self.min_image_sample_size}) must not exceed "
-                f"max_image_sample_size ({self.max_image_sample_size})"
-            )
-        if self.augmentation_expansion_factor < 1.0:
-            raise ConfigError(f"augmentation_expansion_factor: expected >= 1, got {self.augmentation_expansion_factor!r}")
-        if self.score_upsample_factor < 1.0 / 16:
-            raise ConfigError(f"score_upsample_factor: expected >= 1/16, got {self.score_upsample_factor!r}")
-        for name in ("init_GN_iter", "init_CG_iter", "post_init_CG_iter", "CG_iter", "hard_negative_CG_iter",
-                     "num_init_random_boxes", "box_refinement_iter", "debug", "filter_update_delay"):
-            _count(name, getattr(self, name))
-        for name in ("compressed_dim", "train_skipping", "iounet_k"):
-            _count(name, getattr(self, name), minimum=1)
-        if self.init_GN_iter > 0 and self.init_CG_iter % self.init_GN_iter != 0:
-            raise ConfigError(
-                f"init_CG_iter ({self.init_CG_iter}) must be a multiple of init_GN_iter ({self.init_GN_iter}): "
-                "the CG iterations are split evenly over the Gauss-Newton steps"
-            )
-        if len(self.kernel_size) != 2 or any(isinstance(k, bool) or k < 1 for k in self.kernel_size):
-            raise ConfigError(f"kernel_size: expected two positive integers, got {self.kernel_size!r}")
-        if tuple(self.scale_factors) != (1.0,):
-            # ATOM searches a single scale: the IoU head estimates the size. Several classifier scales
-            # would need a per-scale crop batch that the COMET head never consumes.
-            raise ConfigError(f"scale_factors: only (1.0,) is supported (scale comes from the IoU head), got {self.scale_factors!r}")
-        lr_ok = 0.0 < self.learning_rate <= 1.0 and 0.0 < self.hard_negative_learning_rate <= 1.0
-        if not lr_ok:
-            raise ConfigError(
-                "learning_rate and hard_negative_learning_rate: expected values in (0, 1], got "
-                f"{self.learning_rate!r} and {self.hard_negative_learning_rate!r}"
-            )
-        if not (0.0 <= self.init_samples_minimum_weight < 1.0):
-            raise ConfigError(f"init_samples_minimum_weight: expected a value in [0, 1), got {self.init_samples_minimum_weight!r}")
-        if self.CG_forgetting_rate is not None and not (0.0 < self.CG_forgetting_rate <= 1.0):
-            raise ConfigError(f"CG_forgetting_rate: expected None or a value in (0, 1], got {self.CG_forgetting_rate!r}")
+        _count("filter_update_delay", self.filter_update_delay)
         if self.lost_motion_model not in ("none", "constant_velocity"):
             raise ConfigError(f"lost_motion_model: expected 'none' or 'constant_velocity', got {self.lost_motion_model!r}")
         if not (0.0 < self.velocity_momentum <= 1.0):
@@ -470,24 +472,110 @@ class TrackerConfig:
             v = float(getattr(self, name))
             if not (v == 0.0 or (math.isfinite(v) and v >= 1.0)):
                 raise ConfigError(f"{name}: expected 0 (no bound) or a factor >= 1, got {getattr(self, name)!r}")
-        if self.small_op_threads is not None:
-            _count("small_op_threads", self.small_op_threads, minimum=1)
-        if self.backbone_threads is not None:
-            _count("backbone_threads", self.backbone_threads, minimum=1)
-        if self.backbone_max_batch is not None:
-            _count("backbone_max_batch", self.backbone_max_batch, minimum=1)
-        for name in ("backbone_backend", "head_backend"):
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    """How the computation is executed, and diagnostics; ``TrackerConfig.runtime``.
+
+    Runtime (how the same computation is executed; none changes the algorithm)
+        backbone_runtime: ``"auto"`` (ONNX Runtime on CPU when it works), ``"onnx"`` or ``"torch"``.
+        backbone_threads: ONNX Runtime intra-op threads of the backbone (``None``: the usable cores,
+            at most 4 and at most torch's thread count; see ``scheduling.default_backbone_threads``).
+        backbone_max_batch: run the first frame's augmented crops through the backbone in chunks of
+            this many (``None``: one batch). ONNX Runtime keeps the memory of the largest batch it
+            ran for the session's life: one batch of ~30 crops pins ~600 MB, chunks of 2 ~25 MB, for
+            ~5 % more initialisation time. Same features either way.
+        head_backend: the head's per-frame test stream (``test_features``) in ONNX Runtime
+            (``"auto"``: when it imports and matches eager torch within 1e-5; ``"onnx"``; ``"torch"``).
+        closed_form_box_gradients: the refinement's IoU and CLE box gradients in closed form
+            (:mod:`comet_tracker.models.box_gradients`) instead of two autograd passes; equal up to
+            float rounding. Heads that do not support it use autograd.
+        overlap_stages: run independent work on a second thread: the head's test stream while the
+            classifier localises, and a frame's sample-memory update and (every ``train_skipping``-th
+            or hard-negative frame) filter CG while the next frame is cropped and run through the
+            backbone (the filter is first needed to score that frame). Results are identical to the
+            sequential order.
+        small_op_threads: torch intra-op threads while the crop, the classifier and the refinement run (their
+            tensors are small: threading them gains little on an idle CPU and costs many times the
+            work when the cores are shared, as OpenMP workers spin-wait for descheduled peers);
+            ``None`` keeps torch's setting. The backbone keeps the process's thread count.
+            The setting is process-wide while a frame is processed.
+        seed: seed of the tracker's random draws (augmentation shifts, dropout, box jitter, filter
+            init); ``None`` draws a fresh seed per initialisation.
+        debug, visualization: keep per-frame diagnostics (``Tracker.debug_info``); no windows are opened.
+    """
+
+    # -- runtime
+    backbone_runtime: Literal["auto", "onnx", "torch"] = "auto"
+    backbone_threads: Optional[int] = None
+    backbone_max_batch: Optional[int] = 2
+    head_backend: Literal["auto", "onnx", "torch"] = "auto"
+    closed_form_box_gradients: bool = True
+    overlap_stages: bool = True
+    small_op_threads: Optional[int] = 1
+    seed: Optional[int] = 0
+
+    # -- diagnostics
+    debug: int = 0
+    visualization: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("small_op_threads", "backbone_threads", "backbone_max_batch"):
+            if getattr(self, name) is not None:
+                _count(name, getattr(self, name), minimum=1)
+        for name in ("backbone_runtime", "head_backend"):
             if getattr(self, name) not in ("auto", "onnx", "torch"):
                 raise ConfigError(f"{name}: expected 'auto', 'onnx' or 'torch', got {getattr(self, name)!r}")
         if self.seed is not None and (isinstance(self.seed, bool) or self.seed < 0):
             raise ConfigError(f"seed: expected a non-negative integer or None, got {self.seed!r}")
-        n_init = self.augmentation.num_samples if self.use_augmentation else 1
-        if self.sample_memory_size <= n_init:
-            raise ConfigError(
-                f"sample_memory_size ({self.sample_memory_size}) must exceed the {n_init} first-frame samples"
-            )
-        if self.maximal_aspect_ratio < 1.0:
-            raise ConfigError(f"maximal_aspect_ratio: expected >= 1, got {self.maximal_aspect_ratio!r}")
+        _count("debug", self.debug)
+
+
+_GROUPS = {"algorithm": AlgorithmConfig, "extensions": ExtensionsConfig, "runtime": RuntimeConfig}
+#: Every flat field name (and deprecated name) -> its grouped path: ``{"box_refinement_iter":
+#: "algorithm.box_refinement_iter", ...}``. Flat names are aliases kept for compatibility.
+TRACKER_CONFIG_ALIASES: dict[str, str] = {f.name: f"{group}.{f.name}" for group, cls in _GROUPS.items()
+                                          for f in fields(cls)}
+#: Deprecated names -> their grouped path (accepted everywhere with a ``DeprecationWarning``).
+DEPRECATED_ALIASES: dict[str, str] = {"backbone_backend": "runtime.backbone_runtime"}
+TRACKER_CONFIG_ALIASES.update(DEPRECATED_ALIASES)
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Every online-tracking setting of ATOM and COMET, in three groups (docs/design.md §2.5).
+
+    algorithm: :class:`AlgorithmConfig`, the paper's tracker (ATOM's machinery and Algorithm 2).
+    extensions: :class:`ExtensionsConfig`, additions beyond the paper (each default is its behaviour).
+    runtime: :class:`RuntimeConfig`, how the computation is executed (none changes the algorithm) and
+        diagnostics.
+
+    Flat names are aliases of the grouped paths (:data:`TRACKER_CONFIG_ALIASES`), kept for
+    compatibility: ``cfg.box_refinement_iter`` reads ``cfg.algorithm.box_refinement_iter``, and
+    ``TrackerConfig(box_refinement_iter=3, runtime=RuntimeConfig(seed=1))`` mixes both forms (a flat
+    name sets its field on top of the group given with it). Serialised (``to_dict``), the config is
+    grouped; :func:`tracker_config_from_dict` also reads flat tables.
+    """
+
+    algorithm: AlgorithmConfig = field(default_factory=AlgorithmConfig)
+    extensions: ExtensionsConfig = field(default_factory=ExtensionsConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+
+    def __init__(self, algorithm: Optional[AlgorithmConfig] = None, extensions: Optional[ExtensionsConfig] = None,
+                 runtime: Optional[RuntimeConfig] = None, **flat: Any) -> None:
+        given = {"algorithm": algorithm, "extensions": extensions, "runtime": runtime}
+        changes: dict[str, dict[str, Any]] = {g: {} for g in _GROUPS}
+        for name, value in flat.items():
+            group, _, leaf = resolve_alias(TrackerConfig, name).partition(".")
+            if group not in _GROUPS or not leaf or "." in leaf:
+                raise ConfigError(unknown_key_message(TrackerConfig, [name]))
+            changes[group][leaf] = value
+        for group, cls in _GROUPS.items():
+            value = given[group] if given[group] is not None else cls()
+            if not isinstance(value, cls):
+                raise ConfigError(f"{group}: expected a {cls.__name__}, got {type(value).__name__}")
+            object.__setattr__(self, group, dataclasses.replace(value, **changes[group]) if changes[group] else value)
 
     @property
     def crop_size(self) -> Optional[int]:
@@ -510,6 +598,17 @@ class TrackerConfig:
         return (1.0 - self.CG_forgetting_rate) ** self.train_skipping
 
 
+def _flat_reader(path: str) -> property:
+    group, leaf = path.split(".")
+    return property(lambda self: getattr(getattr(self, group), leaf), doc=f"Alias of ``{path}``.")
+
+
+TrackerConfig.__config_aliases__ = TRACKER_CONFIG_ALIASES
+TrackerConfig.__config_deprecated__ = frozenset(DEPRECATED_ALIASES)
+for _name, _path in TRACKER_CONFIG_ALIASES.items():
+    setattr(TrackerConfig, _name, _flat_reader(_path))
+
+
 def round_crop_size(size: float, stride: int, odd: bool = False) -> int:
     """ATOM's crop-size rounding to the feature stride: a multiple of ``2*stride`` (even feature maps,
     288 -> 18x18 at stride 16) or, with ``odd``, an odd multiple of ``stride``."""
@@ -521,91 +620,38 @@ def round_crop_size(size: float, stride: int, odd: bool = False) -> int:
     return max(sz, 2 * stride)
 
 
-# pytracking ATOM parameter (parameter/atom/default.py, docs/design.md §5.8, plus the defaults the code reads)
-# -> where it lives here. Kept as data so a test can check that nothing of ATOM is missing.
-ATOM_PARAMETER_NAMES: dict[str, str] = {
-    "debug": "debug",
-    "visualization": "visualization",
-    "use_gpu": "load_tracker(device=...)",
-    "max_image_sample_size": "max_image_sample_size",
-    "min_image_sample_size": "min_image_sample_size",
-    "search_area_scale": "search_area_scale",
-    "feature_size_odd": "feature_size_odd",
-    "CG_iter": "CG_iter",
-    "init_CG_iter": "init_CG_iter",
-    "init_GN_iter": "init_GN_iter",
-    "post_init_CG_iter": "post_init_CG_iter",
-    "fletcher_reeves": "fletcher_reeves",
-    "standard_alpha": "standard_alpha",
-    "CG_forgetting_rate": "CG_forgetting_rate",
-    "learning_rate": "learning_rate",
-    "init_samples_minimum_weight": "init_samples_minimum_weight",
-    "output_sigma_factor": "output_sigma_factor",
-    "sample_memory_size": "sample_memory_size",
-    "train_skipping": "train_skipping",
-    "kernel_size": "kernel_size",
-    "compressed_dim": "compressed_dim",
-    "filter_reg": "filter_reg",
-    "projection_reg": "projection_reg",
-    "feature_window": "feature_window",
-    "window_output": "window_output",
-    "scale_factors": "scale_factors",
-    "score_upsample_factor": "score_upsample_factor",
-    "augmentation": "augmentation",
-    "augmentation_expansion_factor": "augmentation_expansion_factor",
-    "random_shift_factor": "random_shift_factor",
-    "use_augmentation": "use_augmentation",
-    "update_projection_matrix": "update_projection_matrix",
-    "proj_init_method": "proj_init_method",
-    "filter_init_method": "filter_init_method",
-    "projection_activation": "projection_activation, projection_activation_alpha",
-    "response_activation": "response_activation, response_activation_alpha",
-    "advanced_localization": "advanced_localization",
-    "target_not_found_threshold": "target_not_found_threshold",
-    "distractor_threshold": "distractor_threshold",
-    "hard_negative_threshold": "hard_negative_threshold",
-    "target_neighborhood_scale": "target_neighborhood_scale",
-    "dispalcement_scale": "displacement_scale",
-    "hard_negative_learning_rate": "hard_negative_learning_rate",
-    "hard_negative_CG_iter": "hard_negative_CG_iter",
-    "update_scale_when_uncertain": "update_scale_when_uncertain",
-    "use_iou_net": "use_iou_net",
-    "iounet_augmentation": "iounet_augmentation",
-    "iounet_k": "iounet_k",
-    "num_init_random_boxes": "num_init_random_boxes",
-    "box_jitter_pos": "box_jitter_pos",
-    "box_jitter_sz": "box_jitter_sz",
-    "maximal_aspect_ratio": "maximal_aspect_ratio",
-    "box_refinement_iter": "box_refinement_iter",
-    "box_refinement_step_length": "box_refinement_step_length",
-    "box_refinement_step_decay": "box_refinement_step_decay",
-    "features": "classifier_feature, normalize_power (block4 of the shared backbone, docs/decisions.md D12)",
-    # defaults read by the code but not set by default.py
-    "search_area_shape": "search_area_shape",
-    "use_classifier": "use_classifier",
-    "use_iounet_pos_for_learning": "use_iounet_pos_for_learning",
-    "use_projection_matrix": "use_projection_matrix",
-    "box_refinement_space": "(only the 'default' xywh space of Algorithm 2)",
-    "optimizer": "(Gauss-Newton + CG, the only one ATOM uses)",
-    "translation_weight": "(1; a single feature, so no weighting)",
-    "perform_hn_without_windowing": "window_output (no output window unless set)",
-}
+def grouped_path(name: str) -> str:
+    """The grouped path of a ``TrackerConfig`` key (``"box_refinement_iter"`` -> ``"algorithm.box_refinement_iter"``,
+    ``"augmentation.rotate"`` -> ``"algorithm.augmentation.rotate"``); grouped paths and unknown names are returned as given."""
+    return resolve_alias(TrackerConfig, name, warn=False)
+
+
+def canonical_overrides(overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """``overrides`` keyed by grouped paths, so the same settings given by flat or grouped names compare equal."""
+    return {grouped_path(str(k)): v for k, v in overrides.items()}
+
+
+def _dotted(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, Mapping):  # a (partial) table of a group or of augmentation
+            out.update(_dotted(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
 
 
 def tracker_config_from_dict(data: Mapping[str, Any], base: TrackerConfig | None = None) -> TrackerConfig:
-    """A config from a (possibly partial) mapping of fields over ``base`` (default: ATOM/COMET defaults).
+    """A config from a (possibly partial) mapping of settings over ``base`` (default: ATOM/COMET defaults).
 
-    Nested ``augmentation`` tables may be partial too. Unknown keys raise ``ConfigError`` naming them.
+    Keys are grouped (``{"algorithm": {"box_refinement_iter": 3}}``, ``"algorithm.box_refinement_iter"``)
+    or flat (``box_refinement_iter``, as zoo presets, model cards, state files and earlier
+    ``tracker_config.json`` files have them); nested tables may be partial. Unknown keys raise
+    ``ConfigError`` naming them.
     """
     if not isinstance(data, Mapping):
         raise ConfigError(f"tracker config: expected a table of TrackerConfig fields, got {type(data).__name__}")
-    flat: dict[str, Any] = {}
-    for key, value in data.items():
-        if key == "augmentation" and isinstance(value, Mapping):
-            for k, v in value.items():
-                flat[f"augmentation.{k}"] = v
-        else:
-            flat[key] = value
+    flat = _dotted(data)
     return replace(base or TrackerConfig(), **flat) if flat else (base or TrackerConfig())
 
 

@@ -23,7 +23,7 @@ import torch
 
 from ..config import ConfigError
 from ..devices import resolve_device
-from .config import TrackerConfig, round_crop_size, tracker_config_from_dict
+from .config import TrackerConfig, canonical_overrides, round_crop_size, tracker_config_from_dict
 from .scheduling import backbone_threads
 
 __all__ = [
@@ -52,7 +52,7 @@ def backbone_runner(backbone: Any, cfg: TrackerConfig, device: torch.device) -> 
     from ..models.backbone_runtime import BackboneRunner
 
     size = fixed_crop_size(cfg, int(max(backbone.spec.strides.values())))
-    return BackboneRunner(backbone.to(device), backend=cfg.backbone_backend, threads=backbone_threads(cfg),
+    return BackboneRunner(backbone.to(device), backend=cfg.runtime.backbone_runtime, threads=backbone_threads(cfg),
                           input_size=size, max_batch=cfg.backbone_max_batch)
 
 
@@ -78,7 +78,7 @@ def shared_backbone_runner(name: str, weights: Any, cfg: TrackerConfig, device: 
 
     if weights is None or isinstance(weights, str) or isinstance(weights, os.PathLike):
         wkey = "bundled" if weights in (None, "bundled") else str(Path(weights).expanduser().resolve())
-        key = (name, wkey, str(device), cfg.backbone_backend, backbone_threads(cfg), cfg.backbone_max_batch,
+        key = (name, wkey, str(device), cfg.runtime.backbone_runtime, backbone_threads(cfg), cfg.backbone_max_batch,
                cfg.min_image_sample_size, cfg.max_image_sample_size, cfg.feature_size_odd)
     else:
         key = None
@@ -209,7 +209,7 @@ def load_model(
     if entry is not None:
         layers.append((f"zoo entry {entry.name!r}", entry.tracker))
         # the bundled head's fitted state model (not for another head, nor when ATOM's state is asked for)
-        if entry.state_file is not None and head is None and net is not None and overrides.get("state_model") != "classifier":
+        if entry.state_file is not None and head is None and net is not None and canonical_overrides(overrides).get("extensions.state_model") != "classifier":
             layers.append(_state_model_layer(entry))
     card_tracker = card.get("tracker") or {}
     if not isinstance(card_tracker, Mapping):

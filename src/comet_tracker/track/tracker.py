@@ -217,7 +217,7 @@ class Tracker:
     Args:
         backbone: a frozen backbone from :func:`~comet_tracker.models.build_backbone`, or a
             :class:`~comet_tracker.models.BackboneRunner` around one. A plain module is wrapped in a
-            runner with ``config.backbone_backend``.
+            runner with ``config.runtime.backbone_runtime``.
         head: the COMET (or ATOM) head network; required when ``config.use_iou_net``.
         config: tracker parameters (default: ATOM's / the paper's).
         device: torch device for every tensor.

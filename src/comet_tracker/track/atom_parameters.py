@@ -1,0 +1,78 @@
+"""``ATOM_PARAMETER_NAMES``: every pytracking ATOM parameter and where it lives in :class:`TrackerConfig`.
+
+The values are flat field names (aliases of their grouped paths, ``TRACKER_CONFIG_ALIASES``) or, in
+parentheses, why there is no field.
+"""
+from __future__ import annotations
+
+__all__ = ["ATOM_PARAMETER_NAMES"]
+
+# pytracking ATOM parameter (parameter/atom/default.py, docs/design.md §5.8, plus the defaults the code reads)
+# -> where it lives here. Kept as data so a test can check that nothing of ATOM is missing.
+ATOM_PARAMETER_NAMES: dict[str, str] = {
+    "debug": "debug",
+    "visualization": "visualization",
+    "use_gpu": "load_tracker(device=...)",
+    "max_image_sample_size": "max_image_sample_size",
+    "min_image_sample_size": "min_image_sample_size",
+    "search_area_scale": "search_area_scale",
+    "feature_size_odd": "feature_size_odd",
+    "CG_iter": "CG_iter",
+    "init_CG_iter": "init_CG_iter",
+    "init_GN_iter": "init_GN_iter",
+    "post_init_CG_iter": "post_init_CG_iter",
+    "fletcher_reeves": "fletcher_reeves",
+    "standard_alpha": "standard_alpha",
+    "CG_forgetting_rate": "CG_forgetting_rate",
+    "learning_rate": "learning_rate",
+    "init_samples_minimum_weight": "init_samples_minimum_weight",
+    "output_sigma_factor": "output_sigma_factor",
+    "sample_memory_size": "sample_memory_size",
+    "train_skipping": "train_skipping",
+    "kernel_size": "kernel_size",
+    "compressed_dim": "compressed_dim",
+    "filter_reg": "filter_reg",
+    "projection_reg": "projection_reg",
+    "feature_window": "feature_window",
+    "window_output": "window_output",
+    "scale_factors": "scale_factors",
+    "score_upsample_factor": "score_upsample_factor",
+    "augmentation": "augmentation",
+    "augmentation_expansion_factor": "augmentation_expansion_factor",
+    "random_shift_factor": "random_shift_factor",
+    "use_augmentation": "use_augmentation",
+    "update_projection_matrix": "update_projection_matrix",
+    "proj_init_method": "proj_init_method",
+    "filter_init_method": "filter_init_method",
+    "projection_activation": "projection_activation, projection_activation_alpha",
+    "response_activation": "response_activation, response_activation_alpha",
+    "advanced_localization": "advanced_localization",
+    "target_not_found_threshold": "target_not_found_threshold",
+    "distractor_threshold": "distractor_threshold",
+    "hard_negative_threshold": "hard_negative_threshold",
+    "target_neighborhood_scale": "target_neighborhood_scale",
+    "dispalcement_scale": "displacement_scale",
+    "hard_negative_learning_rate": "hard_negative_learning_rate",
+    "hard_negative_CG_iter": "hard_negative_CG_iter",
+    "update_scale_when_uncertain": "update_scale_when_uncertain",
+    "use_iou_net": "use_iou_net",
+    "iounet_augmentation": "iounet_augmentation",
+    "iounet_k": "iounet_k",
+    "num_init_random_boxes": "num_init_random_boxes",
+    "box_jitter_pos": "box_jitter_pos",
+    "box_jitter_sz": "box_jitter_sz",
+    "maximal_aspect_ratio": "maximal_aspect_ratio",
+    "box_refinement_iter": "box_refinement_iter",
+    "box_refinement_step_length": "box_refinement_step_length",
+    "box_refinement_step_decay": "box_refinement_step_decay",
+    "features": "classifier_feature, normalize_power (block4 of the shared backbone, docs/decisions.md D12)",
+    # defaults read by the code but not set by default.py
+    "search_area_shape": "search_area_shape",
+    "use_classifier": "use_classifier",
+    "use_iounet_pos_for_learning": "use_iounet_pos_for_learning",
+    "use_projection_matrix": "use_projection_matrix",
+    "box_refinement_space": "(only the 'default' xywh space of Algorithm 2)",
+    "optimizer": "(Gauss-Newton + CG, the only one ATOM uses)",
+    "translation_weight": "(1; a single feature, so no weighting)",
+    "perform_hn_without_windowing": "window_output (no output window unless set)",
+}
