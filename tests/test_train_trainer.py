@@ -269,3 +269,26 @@ def test_variants_without_reference_proposals_or_cle_head_train(variant, tmp_pat
     assert result.steps == 1 and set(result.metrics["train"]) == {"loss", "iou"}
     net, card = load_head(result.head)
     assert card["variant"] == variant and net.config.num_reference_proposals == 0
+
+
+@pytest.mark.slow
+def test_a_sigterm_to_the_whole_process_group_stops_with_a_checkpoint(reference_run, env, tmp_path):
+    # Job schedulers signal every process of a job: the DataLoader workers die with the main process's
+    # stop request, and the run must still stop as asked (exit 128 + 15, a checkpoint of its last step).
+    import time
+
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "comet_tracker", "train", "--config", str(SMOKE), "--output", str(out), *LONG]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 300
+    while latest_checkpoint(out) is None and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert proc.poll() is None, "the run ended before its first checkpoint"
+    os.killpg(proc.pid, signal.SIGTERM)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 128 + signal.SIGTERM, err[-3000:]
+    assert "SIGTERM" in err
+    _ok(_train(out, env, *LONG, "--resume"))
+    ref, got = _weights(reference_run / "head.safetensors"), _weights(out / "head.safetensors")
+    for k in ref:
+        assert torch.equal(ref[k], got[k]), k

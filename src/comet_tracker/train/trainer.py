@@ -375,6 +375,8 @@ class _Run:
         if self.resume_from is not None:
             self._load(self.resume_from)
         self.start_step = self.step
+        self.checkpointed_step = self.step  # a resumed run's step is its checkpoint's (0: nothing to lose)
+        self._in_step = False
         self._loaders()
         self.csv: Optional[CsvLog] = None
         self.tb = None
@@ -567,6 +569,7 @@ class _Run:
             dist.broadcast(b.data, src=0)
 
     def _checkpoint(self, epoch_end: bool) -> None:
+        self.checkpointed_step = self.step
         self._sync_buffers()
         kill_here = self.kill_mode == "checkpoint" and self.step == self.kill_step
         if self.env.is_main:
@@ -733,13 +736,40 @@ class _Run:
 
             bar = tqdm(total=total_steps, initial=self.step, desc="train", unit="it", dynamic_ncols=True, file=sys.stderr)
 
+        try:
+            self._train_loop(total_steps, bar)
+        except RuntimeError:
+            if self.stop.signum is None:
+                raise
+            self._stop_after_dead_workers(bar)
+        if bar is not None:
+            bar.close()
+        return self._finish()
+
+    def _stop_after_dead_workers(self, bar: Any) -> None:
+        """A stop signal that reached the DataLoader workers too (a SIGTERM to the whole process group,
+        as job schedulers send) kills them, and torch then raises wherever the main process is. The
+        run stops as asked: with a checkpoint of the last finished step when it was between steps
+        (single process), else from its last checkpoint, never with a half-done step's weights."""
+        log.warning("the DataLoader workers stopped with the signal; stopping after step %d", self.step)
+        if not self._in_step and not self.env.distributed and self.checkpointed_step != self.step:
+            self._checkpoint(epoch_end=False)
+        if bar is not None:
+            bar.close()
+        step = self.checkpointed_step
+        raise TrainingInterrupted(int(self.stop.signum or signal.SIGTERM), step, self.out / "checkpoints" / checkpoint_name(step))
+
+    def _train_loop(self, total_steps: int, bar: Any) -> None:
+        cfg = self.cfg
         window = {"loss": 0.0, "n": 0, "pairs": 0, "skipped": 0, "t": time.perf_counter()}
         parts_sum: dict[str, float] = {}
         while self.step < total_steps:
             epoch, start_it = divmod(self.step, self.iterations)
             self.train_batches.set_epoch(epoch, start_it)
             for batch in self.train_loader:
+                self._in_step = True
                 value, parts = self._train_step(batch)
+                self._in_step = False
                 window["loss"] += value
                 window["n"] += 1
                 window["pairs"] += batch["proposals"].shape[0]
@@ -762,9 +792,6 @@ class _Run:
                 self._faults_and_stop(checkpointed, bar)
                 if self.step >= total_steps:
                     break
-        if bar is not None:
-            bar.close()
-        return self._finish()
 
     # ------------------------------------------------------------------ logging and the end
     def _log_setup(self) -> None:
