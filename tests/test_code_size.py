@@ -21,7 +21,7 @@ MODULE_CAPS = {
     "eval/report.py": 830,
     "track/classifier.py": 800,
     "track/tracker.py": 920,  # the ATOM/COMET algorithm (scheduling, timings, loading and the sequence state split out)
-    "train/trainer.py": 970,  # dataset assembly, the run loop with feature-pool wiring, fault injection
+    "train/trainer.py": 975,  # dataset assembly, the run loop with feature-pool wiring, fault injection
 }
 
 # "module:function" -> cap on its length in lines

@@ -107,6 +107,12 @@ class _StopRequest:
             raise KeyboardInterrupt
         self.signum = signum
         log.warning("received %s: finishing this step, writing a checkpoint, then stopping", signal.Signals(signum).name)
+        # A signal to the whole process group stops the DataLoader workers too, and torch's SIGCHLD
+        # handler would then raise "worker killed" at any point of this step or of its checkpoint.
+        # The run is stopping anyway: a dead worker is noticed where a batch is waited for.
+        sigchld = getattr(signal, "SIGCHLD", None)
+        if sigchld is not None and sigchld not in self._previous:
+            self._previous[sigchld] = signal.signal(sigchld, signal.SIG_DFL)
 
     def __enter__(self) -> "_StopRequest":
         import threading
