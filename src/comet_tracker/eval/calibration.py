@@ -286,17 +286,12 @@ def resolve_model_spec(spec: str) -> tuple[str, str]:
         raise CalibrationError("model: empty name")
     p = Path(text).expanduser()
     if p.is_dir():
-        from ..train.checkpointing import HEAD_FILE, latest_checkpoint
+        from ..models.checkpoint import head_file
 
-        head = p / HEAD_FILE
-        if not head.is_file():
-            ck = latest_checkpoint(p)
-            if ck is None:
-                raise CalibrationError(
-                    f"model: folder {p} holds no {HEAD_FILE} and no complete checkpoint under {p}/checkpoints/ "
-                    f"(pass a zoo name, a .safetensors head, a checkpoint folder or a run folder)"
-                )
-            head = ck / HEAD_FILE
+        try:
+            head = head_file(p)
+        except FileNotFoundError as exc:
+            raise CalibrationError(f"model: {exc}") from None
         return _path_label(head), str(head)
     if p.is_file():
         if p.suffix != ".safetensors":

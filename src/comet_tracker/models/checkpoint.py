@@ -22,9 +22,11 @@ from __future__ import annotations
 import datetime as _dt
 import hashlib
 import json
+import logging
 import os
+import re
 from pathlib import Path
-from typing import Any, Mapping, Union
+from typing import Any, Mapping, Optional, Union
 
 import torch
 from torch import Tensor
@@ -34,7 +36,11 @@ from ..config import ConfigError, from_dict, to_dict
 from ..files import atomic_write_bytes, sha256_file
 from .comet_net import CometNet, NetworkConfig
 
-__all__ = ["save_head", "load_head", "read_card", "file_sha256", "weights_sha256", "FORMAT", "FORMAT_VERSION"]
+__all__ = ["save_head", "load_head", "read_card", "file_sha256", "weights_sha256", "FORMAT", "FORMAT_VERSION",
+           "CHECKPOINT_DIR", "HEAD_FILE", "STATE_FILE", "checkpoint_name", "list_checkpoints", "latest_checkpoint",
+           "head_file"]
+
+log = logging.getLogger("comet_tracker")
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -189,3 +195,71 @@ def load_head(
     except RuntimeError as exc:
         raise ValueError(f"{p}: weights do not fit the network its card describes: {exc}") from None
     return net.to(device).eval(), card
+
+
+# --------------------------------------------------------------------------------------------------
+# a training run's folder, as the trainer writes it: RUN/checkpoints/step_NNNNNNNN/{head.safetensors,
+# state.pt} plus a "latest" pointer; a checkpoint is complete once both files are there
+# --------------------------------------------------------------------------------------------------
+CHECKPOINT_DIR = "checkpoints"
+HEAD_FILE = "head.safetensors"
+STATE_FILE = "state.pt"
+LATEST_FILE = "latest"
+_NAME_RE = re.compile(r"^step_(\d{8,})$")
+
+
+def checkpoint_name(step: int) -> str:
+    return f"step_{int(step):08d}"
+
+
+def _is_complete(folder: Path) -> bool:
+    return (folder / HEAD_FILE).is_file() and (folder / STATE_FILE).is_file()
+
+
+def list_checkpoints(run_dir: PathLike) -> list[tuple[int, Path]]:
+    """Complete checkpoints of a run as ``(step, folder)``, oldest first."""
+    root = Path(run_dir) / CHECKPOINT_DIR
+    if not root.is_dir():
+        return []
+    out = []
+    for p in root.iterdir():
+        m = _NAME_RE.match(p.name)
+        if m and p.is_dir() and _is_complete(p):
+            out.append((int(m.group(1)), p))
+    return sorted(out)
+
+
+def latest_checkpoint(run_dir: PathLike) -> Optional[Path]:
+    """The newest complete checkpoint folder: the ``latest`` pointer, else the highest step on disk."""
+    root = Path(run_dir) / CHECKPOINT_DIR
+    pointer = root / LATEST_FILE
+    if pointer.is_file():
+        name = pointer.read_text().strip()
+        folder = root / name
+        if _NAME_RE.match(name) and folder.is_dir() and _is_complete(folder):
+            return folder
+        log.warning("%s points to %r, which is not a complete checkpoint; scanning %s", pointer, name, root)
+    found = list_checkpoints(run_dir)
+    return found[-1][1] if found else None
+
+
+def head_file(path: PathLike) -> Path:
+    """The head ``.safetensors`` that ``path`` names: the file itself, a checkpoint folder's
+    ``head.safetensors``, or a training run folder's final head (else its newest complete checkpoint's).
+
+    Raises ``FileNotFoundError`` saying which of these was looked for.
+    """
+    p = Path(path).expanduser()
+    if p.is_file():
+        return p
+    if p.is_dir():
+        if (p / HEAD_FILE).is_file():
+            return p / HEAD_FILE
+        ck = latest_checkpoint(p)
+        if ck is not None:
+            return ck / HEAD_FILE
+        raise FileNotFoundError(
+            f"{p}: a folder with no {HEAD_FILE} and no complete checkpoint under {p / CHECKPOINT_DIR} "
+            f"(expected a head .safetensors, a checkpoint folder or a training run folder)"
+        )
+    raise FileNotFoundError(f"head checkpoint not found: {p}")

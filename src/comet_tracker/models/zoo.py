@@ -190,6 +190,15 @@ def looks_like_path(name: str) -> bool:
     return any(sep in text for sep in seps) or text.endswith(CHECKPOINT_SUFFIXES) or Path(text).is_file()
 
 
+def is_model_name(name: str) -> bool:
+    """Whether ``name`` is a zoo name or alias (which wins over a same-named folder)."""
+    try:
+        get_entry(name)
+    except (KeyError, ValueError):
+        return False
+    return True
+
+
 def list_models() -> list[str]:
     """Zoo names (aliases excluded)."""
     return sorted(ZOO)

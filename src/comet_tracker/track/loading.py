@@ -160,11 +160,13 @@ def _resolve_files(name: str, want_head: bool, head: PathLike | None, backbone_w
     """Zoo entry (None for a checkpoint path), head file, its digest, backbone name and weights."""
     from ..models import zoo
 
-    if zoo.looks_like_path(name):
-        head_path = Path(name).expanduser()
-        if not head_path.is_file():
-            raise FileNotFoundError(f"model: head checkpoint not found: {head_path}")
-        return None, head_path, None, None, None
+    if zoo.looks_like_path(name) or (Path(name).expanduser().is_dir() and not zoo.is_model_name(name)):
+        from ..models.checkpoint import head_file
+
+        try:  # a head file, a checkpoint folder or a training run folder
+            return None, head_file(name), None, None, None
+        except FileNotFoundError as exc:
+            raise FileNotFoundError(f"model: {exc}") from None
     entry = zoo.get_entry(name)
     if want_head or head is not None:
         resolved = zoo.resolve(name, head=head, backbone_weights=backbone_weights)

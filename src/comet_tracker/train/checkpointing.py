@@ -20,7 +20,6 @@ from __future__ import annotations
 import functools
 import logging
 import os
-import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -31,6 +30,15 @@ import torch
 from ..files import atomic_write_text, fsync_dir
 
 from .._version import __version__
+from ..models.checkpoint import (  # the run-folder layout lives with the head format
+    CHECKPOINT_DIR,
+    HEAD_FILE,
+    LATEST_FILE,
+    STATE_FILE,
+    checkpoint_name,
+    latest_checkpoint,
+    list_checkpoints,
+)
 
 __all__ = [
     "CHECKPOINT_DIR",
@@ -45,13 +53,6 @@ __all__ = [
 ]
 
 log = logging.getLogger("comet_tracker.train")
-
-CHECKPOINT_DIR = "checkpoints"
-HEAD_FILE = "head.safetensors"
-STATE_FILE = "state.pt"
-LATEST_FILE = "latest"
-_NAME_RE = re.compile(r"^step_(\d{8,})$")
-
 
 @functools.lru_cache(maxsize=1)
 def code_version() -> dict[str, Any]:
@@ -71,41 +72,6 @@ def code_version() -> dict[str, Any]:
     except (OSError, subprocess.SubprocessError):
         pass  # not a git checkout (an installed wheel), or git missing
     return info
-
-
-def checkpoint_name(step: int) -> str:
-    return f"step_{int(step):08d}"
-
-
-def _is_complete(folder: Path) -> bool:
-    return (folder / HEAD_FILE).is_file() and (folder / STATE_FILE).is_file()
-
-
-def list_checkpoints(run_dir: Path) -> list[tuple[int, Path]]:
-    """Complete checkpoints of a run as ``(step, folder)``, oldest first."""
-    root = Path(run_dir) / CHECKPOINT_DIR
-    if not root.is_dir():
-        return []
-    out = []
-    for p in root.iterdir():
-        m = _NAME_RE.match(p.name)
-        if m and p.is_dir() and _is_complete(p):
-            out.append((int(m.group(1)), p))
-    return sorted(out)
-
-
-def latest_checkpoint(run_dir: Path) -> Optional[Path]:
-    """The newest complete checkpoint folder: the ``latest`` pointer, else the highest step on disk."""
-    root = Path(run_dir) / CHECKPOINT_DIR
-    pointer = root / LATEST_FILE
-    if pointer.is_file():
-        name = pointer.read_text().strip()
-        folder = root / name
-        if _NAME_RE.match(name) and folder.is_dir() and _is_complete(folder):
-            return folder
-        log.warning("%s points to %r, which is not a complete checkpoint; scanning %s", pointer, name, root)
-    found = list_checkpoints(run_dir)
-    return found[-1][1] if found else None
 
 
 def save_checkpoint(
