@@ -15,7 +15,7 @@ import types
 import typing
 import warnings
 from pathlib import Path
-from typing import Any, Mapping, Optional, Sequence, TypeVar
+from typing import Any, Callable, Mapping, Optional, Sequence, TypeVar
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -207,6 +207,25 @@ def replace(obj: T, _path: str = "", **overrides: Any) -> T:
             value = to_dict(value)
         data[key] = value
     return from_dict(type(obj), data, _path=_path)
+
+
+def differences(old: Any, new: Any, skip: Callable[[str], bool] = lambda path: False, path: str = "") -> list[str]:
+    """Dotted paths where two ``to_dict``-style values differ (``"(root)"`` when the values themselves do).
+
+    Tables are compared key by key, lists of equal length item by item (``path[i]``); ``skip(path)``
+    leaves a key out with everything under it. Used to say what changed between a saved config (or
+    a pool's key, or a head's network) and the current one.
+    """
+    if isinstance(old, Mapping) and isinstance(new, Mapping):
+        out: list[str] = []
+        for k in sorted(set(old) | set(new)):
+            sub = f"{path}.{k}" if path else str(k)
+            if not skip(sub):
+                out += differences(old.get(k), new.get(k), skip, sub)
+        return out
+    if isinstance(old, list) and isinstance(new, list) and len(old) == len(new):
+        return [d for i, (a, b) in enumerate(zip(old, new)) for d in differences(a, b, skip, f"{path}[{i}]")]
+    return [] if old == new else [path or "(root)"]
 
 
 def to_dict(obj: Any) -> Any:

@@ -32,6 +32,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ..config import differences
 from ..files import atomic_open
 from .config import ProcessingConfig
 from .distributed import DistEnv, barrier
@@ -48,15 +49,6 @@ POOL_STREAM = 2
 BOX_KEYS = ("ref_boxes", "proposals", "iou_target", "cle_target", "test_box")
 _FORMAT = 1
 _SIDES = ("ref", "test")
-
-
-def _differences(old: Any, new: Any, path: str = "") -> list[str]:
-    if isinstance(old, dict) and isinstance(new, dict):
-        out: list[str] = []
-        for k in sorted(set(old) | set(new)):
-            out += _differences(old.get(k), new.get(k), f"{path}.{k}" if path else str(k))
-        return out
-    return [] if old == new else [path or "(root)"]
 
 
 class FeaturePool:
@@ -144,7 +136,7 @@ def _write_manifest(folder: Path, manifest: Mapping[str, Any]) -> None:
 
 
 def _check_key(folder: Path, pool: FeaturePool, key: Mapping[str, Any]) -> None:
-    diff = _differences(pool.manifest.get("key"), json.loads(json.dumps(dict(key))))
+    diff = differences(pool.manifest.get("key"), json.loads(json.dumps(dict(key))))
     if diff:
         raise ValueError(
             f"feature pool {folder} was built from other inputs (they differ in {', '.join(diff[:8])}); "

@@ -46,7 +46,7 @@ from typing import Any, Callable, Mapping, Optional, Sequence
 import torch
 from torch import Tensor, nn
 
-from ..config import ConfigError, save_json, to_dict
+from ..config import ConfigError, differences, save_json, to_dict
 from ..files import check_output_dir
 from .checkpointing import (
     HEAD_FILE,
@@ -225,18 +225,9 @@ def _state_digest(tensors: Mapping[str, Tensor]) -> str:
     return h.hexdigest()
 
 
-def _config_diff(old: Any, new: Any, path: str = "") -> list[str]:
-    if isinstance(old, dict) and isinstance(new, dict):
-        out = []
-        for k in sorted(set(old) | set(new)):
-            sub = f"{path}.{k}" if path else k
-            if k == "root" or any(sub == p or sub.startswith(p + ".") for p in _RESUMABLE_CHANGES):
-                continue
-            out += _config_diff(old.get(k), new.get(k), sub)
-        return out
-    if isinstance(old, list) and isinstance(new, list) and len(old) == len(new):
-        return [d for i, (a, b) in enumerate(zip(old, new)) for d in _config_diff(a, b, f"{path}[{i}]")]
-    return [] if old == new else [path]
+def _resumable(path: str) -> bool:
+    """Config paths a resumed run may change (dataset roots, and the sections in ``_RESUMABLE_CHANGES``)."""
+    return path.rsplit(".", 1)[-1] == "root" or any(path == p or path.startswith(p + ".") for p in _RESUMABLE_CHANGES)
 
 
 def _kill_point() -> tuple[int, str]:
@@ -313,8 +304,7 @@ def _load_initial_head(net: nn.Module, source: str) -> None:
         resolved = zoo.resolve(source)
         path, sha = resolved.head_path, resolved.head_sha256
     src, _ = load_head(path, expected_sha256=sha)
-    ours, theirs = to_dict(net.config), to_dict(src.config)
-    diff = [k for k in sorted(set(ours) | set(theirs)) if ours.get(k) != theirs.get(k)]
+    diff = differences(to_dict(net.config), to_dict(src.config))
     if diff:
         raise ValueError(f"model.init_head {source}: its network differs from this config's in {', '.join(diff)}")
     net.load_state_dict(src.state_dict())
@@ -411,7 +401,7 @@ class _Run:
         if resume and saved.is_file():
             # A section the run's version did not have yet (e.g. feature_pool) had its default then.
             old = {**to_dict(TrainConfig()), **json.loads(saved.read_text())}
-            diff = _config_diff(old, to_dict(self.cfg))
+            diff = differences(old, to_dict(self.cfg), skip=_resumable)
             if diff:
                 raise ValueError(
                     f"--resume: the config differs from the run's {saved} in {', '.join(diff)}; "
