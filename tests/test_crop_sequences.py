@@ -295,5 +295,5 @@ def test_canvas_option_errors(tmp_path):
     _canvas_dataset(tmp_path / "crops")
     with pytest.raises(ValueError, match="option 'canvas' expects true or false"):
         load_dataset("folder", tmp_path / "crops", canvas="sometimes")
-    with pytest.raises(ValueError, match=r"unknown option\(s\) canvass; accepted: canvas"):
+    with pytest.raises(ValueError, match=r"unknown option 'canvass' \(did you mean 'canvas'\?\); valid options: canvas"):
         load_dataset("folder", tmp_path / "crops", canvass=True)

@@ -94,7 +94,7 @@ def test_overrides_use_toml_values_and_reach_into_lists():
 
 
 def test_toml_dump_round_trips():
-    c = load_train_config(REPO / "configs" / "comet-r50.toml", overrides=[("data.datasets.0.options", {"a": 1})])
+    c = load_train_config(REPO / "configs" / "comet-r50.toml", overrides=[("data.datasets.0.options", {"split_file": "ids.txt"})])
     again = load_train_config(data=__import__("tomllib").loads(dump_train_toml(c)))
     assert again == c
 

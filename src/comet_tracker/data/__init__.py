@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import importlib
 from pathlib import Path
-from typing import Any, Iterable, Optional
+from types import ModuleType
+from typing import Any, Iterable, Mapping, Optional
 
 from .annotations import BrokenSequence, DatasetWarning, collect_broken
+from .options import check_options, reader_options
 from .sequence import Sequence, read_image, to_rgb
 
-__all__ = ["Sequence", "read_image", "to_rgb", "load_dataset", "DATASETS", "DatasetWarning", "BrokenSequence", "collect_broken"]
+__all__ = ["Sequence", "read_image", "to_rgb", "load_dataset", "DATASETS", "dataset_options", "check_dataset_options", "DatasetWarning", "BrokenSequence", "collect_broken"]
 
 # dataset name -> (module, default split)
 DATASETS: dict[str, tuple[str, Optional[str]]] = {
@@ -49,6 +51,28 @@ DATASETS: dict[str, tuple[str, Optional[str]]] = {
 }
 
 
+def _reader(name: str) -> tuple[ModuleType, Optional[str]]:
+    key = name.lower().replace("-", "_").replace("@", "_")
+    if key not in DATASETS:
+        raise ValueError(f"unknown dataset {name!r}; known: {', '.join(sorted(DATASETS))}")
+    module, default_split = DATASETS[key]
+    return importlib.import_module(module), default_split
+
+
+def dataset_options(name: str, split: Optional[str] = None) -> dict[str, Any]:
+    """``{option: type}``: the keyword options dataset ``name``'s reader takes for ``split`` (:mod:`.options`)."""
+    mod, default_split = _reader(name)
+    return reader_options(mod, split or default_split)
+
+
+def check_dataset_options(name: str, options: Mapping[str, Any], label: str = "", split: Optional[str] = None
+                          ) -> dict[str, Any]:
+    """``options`` for dataset ``name`` (and ``split``), checked and converted; errors begin with ``label``
+    (default: the name)."""
+    mod, default_split = _reader(name)
+    return check_options(mod, options, label or name, split or default_split)
+
+
 def load_dataset(
     name: str,
     root: str | Path | None,
@@ -64,11 +88,8 @@ def load_dataset(
     ``ValueError`` naming file and line for a malformed annotation. Readers warn with
     :class:`DatasetWarning` where the data is usable but off its convention (frame/GT count mismatch).
     """
-    key = name.lower().replace("-", "_").replace("@", "_")
-    if key not in DATASETS:
-        raise ValueError(f"unknown dataset {name!r}; known: {', '.join(sorted(DATASETS))}")
-    module, default_split = DATASETS[key]
-    mod = importlib.import_module(module)
+    mod, default_split = _reader(name)
+    options = check_options(mod, options, name, split or default_split)
     if isinstance(sequences, str):
         # "A,B" as given on the command line, not the characters of one name.
         sequences = [s.strip() for s in sequences.split(",") if s.strip()]

@@ -237,6 +237,16 @@ def load_coco(
     return out
 
 
+_COMMON_OPTIONS: dict[str, Any] = {"min_size": float, "max_size": Optional[float], "labels": Optional[list[str]]}
+_COCO_OPTIONS: dict[str, Any] = {"subset": Optional[str], "annotation_file": Optional[str], "image_dir": Optional[str]}
+
+
+def OPTIONS(split: Optional[str]) -> dict[str, Any]:  # noqa: N802 -- the reader-options hook (data/options.py)
+    """The options of :func:`load` for format ``split``: the filters, and for ``coco`` its file layout."""
+    fmt = (split or "boxes_json").lower().replace("-", "_")
+    return {**_COMMON_OPTIONS, **(_COCO_OPTIONS if fmt == "coco" else {})}
+
+
 def load(
     root: str | Path | None,
     split: Optional[str] = "boxes_json",
@@ -245,12 +255,12 @@ def load(
 ) -> list[Sequence]:
     """Registry entry: ``split`` is the format, ``"boxes_json"`` or ``"coco"``."""
     fmt = (split or "boxes_json").lower().replace("-", "_")
-    common = {"min_size", "max_size", "labels"}
+    common = set(_COMMON_OPTIONS)
     if fmt in ("boxes_json", "boxes", "det"):
         reject_unknown_options({k: v for k, v in options.items() if k not in common}, "det", sorted(common))
         return load_boxes_json(root, sequences, **options)
     if fmt == "coco":
-        extra = common | {"subset", "annotation_file", "image_dir"}
+        extra = common | set(_COCO_OPTIONS)
         reject_unknown_options({k: v for k, v in options.items() if k not in extra}, "coco", sorted(extra))
         return load_coco(root, sequences, **options)
     raise ValueError(f"detection: unknown format (split) {split!r}; use 'boxes_json' or 'coco'")

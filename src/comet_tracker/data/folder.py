@@ -68,6 +68,7 @@ from .annotations import (
     select_sequences,
 )
 from .sequence import Sequence, read_image
+from .options import as_flag
 
 __all__ = [
     "load",
@@ -160,14 +161,6 @@ class CanvasLoader:
         return canvas
 
 
-def _as_flag(value: Any, option: str) -> bool:
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, str) and value.strip().lower() in ("true", "1", "yes", "false", "0", "no"):
-        return value.strip().lower() in ("true", "1", "yes")
-    raise ValueError(f"folder: option {option!r} expects true or false, got {value!r}")
-
-
 def find_groundtruth(seq_dir: Path, gt_names: Seq[str] = GT_NAMES) -> Optional[Path]:
     """The first of ``gt_names`` that exists in ``seq_dir``, or None."""
     for g in gt_names:
@@ -245,6 +238,8 @@ def load(
     root: str | Path | None,
     split: Optional[str] = None,
     sequences: Optional[Iterable[str]] = None,
+    *,
+    canvas: bool = False,
     **options: Any,
 ) -> list[Sequence]:
     """Read every sequence folder under ``root`` (or ``root`` itself if it is one).
@@ -255,7 +250,7 @@ def load(
     ``False``): read crop sequences as frame canvases (module docstring); every selected sequence must
     then have a ``crops.txt``.
     """
-    canvas = _as_flag(options.pop("canvas", False), "canvas")
+    canvas = as_flag(canvas, "canvas", "folder")
     reject_unknown_options(options, "folder", accepted=("canvas",))
     base = require_dir(root, "folder dataset root")
     if split is not None:

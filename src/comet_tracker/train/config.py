@@ -18,6 +18,7 @@ from typing import Any, Literal, Mapping, Optional, Sequence
 
 from ..config import ConfigError, dump_toml, from_dict, load_toml, parse_overrides
 from ..geometry import DEFAULT_SIGMA_FACTORS
+from ..data import check_dataset_options
 
 __all__ = [
     "ModelConfig",
@@ -74,7 +75,8 @@ class DatasetConfig:
     ``name`` is a ``comet_tracker.data.load_dataset`` name; ``key`` (default: ``name``) is the name
     used with ``--data KEY=DIR`` and ``COMET_DATA_KEY`` (useful when two entries need different roots).
     ``weight`` is the relative sampling probability of the dataset (paper: unspecified; ATOM 1:1).
-    ``sequences`` restricts the dataset to those names; ``options`` go to the reader.
+    ``sequences`` restricts the dataset to those names; ``options`` go to the reader, checked against
+    the options it declares (names and types, :func:`comet_tracker.data.dataset_options`).
     """
 
     name: str
@@ -90,6 +92,13 @@ class DatasetConfig:
             raise ConfigError("data.datasets: every dataset needs a non-empty 'name'")
         if not (self.weight > 0):
             raise ConfigError(f"data.datasets ({self.name}).weight: expected a number > 0, got {self.weight!r}")
+        try:  # the reader's typed options (comet_tracker.data.options), checked before any data is read
+            options = check_dataset_options(self.name, self.options, f"data.datasets ({self.name}).options", self.split)
+        except ConfigError:
+            raise
+        except ValueError as exc:  # an unknown dataset name
+            raise ConfigError(f"data.datasets: {exc}") from None
+        object.__setattr__(self, "options", options)
 
     @property
     def data_key(self) -> str:
