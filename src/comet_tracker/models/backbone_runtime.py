@@ -30,7 +30,6 @@ import logging
 import os
 import threading
 import warnings
-from collections import OrderedDict
 from pathlib import Path
 from typing import Any, Callable, Literal, Union
 
@@ -38,6 +37,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from ..caches import BoundedCache
 from ..files import atomic_write_bytes
 from .backbones import FrozenBackbone, check_images
 
@@ -59,6 +59,7 @@ _OPSET = 17
 _FORMAT_VERSION = "1"  # bump when the exported graph's layout changes, to invalidate disk caches
 _VERIFY_TOL = 1e-3  # probe tolerance relative to max(1, |output|): real differences are ~1e-5
 _MAX_SESSIONS = 4  # distinct input sizes kept alive
+_UNBOUNDED = 1 << 30  # SessionCache without max_sessions
 
 
 def onnxruntime_available() -> bool:
@@ -199,35 +200,38 @@ class SessionCache:
         self._give_up = give_up
         self._owner = owner  # names the runner in warnings
         self._label = label  # prefixes "backend='onnx'" in errors
-        self._max = max_sessions
-        self._sessions: OrderedDict = OrderedDict()
+        # sessions live in the package's one bounded cache; builds (torch.onnx.export, session
+        # creation) are serialised by a lock of their own, since export is not safe to run concurrently
+        self._sessions: BoundedCache[Any, Any] = BoundedCache(max_sessions or _UNBOUNDED, name=f"{owner} sessions")
         self._failed: set = set()
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # guards _failed and serialises builds
+
+    def _build_locked(self, key: Any) -> Any:
+        with self._lock:
+            return self._build(key)
 
     def get(self, key: Any, describe: str) -> Any:
         """``describe``: what failed, for the messages (e.g. ``"ONNX export/run at 288x288"``)."""
+        session = self._sessions.get(key)
+        if session is not None:
+            return session
         with self._lock:
-            if key in self._sessions:
-                self._sessions.move_to_end(key)
-                return self._sessions[key]
             if key in self._failed:
                 return None
-            try:
-                session = self._build(key)
-            except Exception as e:  # export, ONNX Runtime or verification failure
-                reason = f"{describe} failed ({type(e).__name__}: {e})"
-                if self._requested == "onnx":
-                    raise RuntimeError(f"{self._label}backend='onnx': {reason}") from e
-                if not self._sessions and not self._failed:
-                    self._give_up(reason)
-                else:
-                    log.warning("%s: %s; this shape runs in eager torch", self._owner, reason)
+        try:
+            return self._sessions.get_or_create(key, lambda: self._build_locked(key))
+        except Exception as e:  # export, ONNX Runtime or verification failure
+            reason = f"{describe} failed ({type(e).__name__}: {e})"
+            if self._requested == "onnx":
+                raise RuntimeError(f"{self._label}backend='onnx': {reason}") from e
+            with self._lock:
+                first = not len(self._sessions) and not self._failed
                 self._failed.add(key)
-                return None
-            self._sessions[key] = session
-            while self._max is not None and len(self._sessions) > self._max:
-                self._sessions.popitem(last=False)
-            return session
+            if first:
+                self._give_up(reason)
+            else:
+                log.warning("%s: %s; this shape runs in eager torch", self._owner, reason)
+            return None
 
 
 class BackboneRunner:
