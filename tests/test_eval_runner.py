@@ -512,6 +512,8 @@ def test_cli_eval_perturb_scores_the_perturbed_truth_beside_the_clean_one(folder
     assert _eval(folder_data, out, "--perturb", "occlusion=7") == 1
     err_text = capsys.readouterr().err
     assert "too few to occlude 7" in err_text
+    assert _eval(folder_data, out, "--perturb", "occlusion=2.5") == 1  # the CLI's errors name its flag
+    assert "--perturb occlusion: expected a whole number of frames" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["eval", "--help"])
 

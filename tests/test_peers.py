@@ -79,7 +79,7 @@ def test_names_and_model_errors(tmp_path):
     assert set(PEER_TRACKERS) == {"csrt", "kcf", "nano", "vit"} and is_peer("CSRT") and not is_peer("atom")
     with pytest.raises(ValueError, match="unknown OpenCV peer"):
         create_peer("goturn")
-    with pytest.raises(ValueError, match="--peer-models"):
+    with pytest.raises(ValueError, match="needs peer_models, a folder holding"):
         create_peer("nano")
     with pytest.raises(FileNotFoundError, match="object_tracking_vittrack_2023sep.onnx"):
         create_peer("vit", tmp_path)

@@ -44,6 +44,11 @@ def test_parse_orders_validates_and_labels():
             parse_perturbations([bad])
     with pytest.raises(ValueError, match="twice"):
         parse_perturbations(["occlusion=2", "occlusion=3"])
+    # the library's messages name no command-line flag; a caller may pass how it names the argument
+    with pytest.raises(ValueError, match=r"^perturbation: unknown kind 'shake'"):
+        parse_perturbations(["shake=3"])
+    with pytest.raises(ValueError, match=r"^--perturb occlusion: expected a whole number"):
+        parse_perturbations(["occlusion=2.5"], label="--perturb")
     assert perturb_sequence(_square_seq(), []) is not None
 
 

@@ -31,7 +31,7 @@ from ..files import sha256_file
 from ..geometry import as_box
 from .results import TrackOutput
 
-__all__ = ["PEER_TRACKERS", "PEER_MODEL_FILES", "OpenCVTracker", "create_peer", "is_peer"]
+__all__ = ["PEER_TRACKERS", "PEER_MODEL_FILES", "OpenCVTracker", "create_peer", "is_peer", "peer_model_paths"]
 
 PEER_TRACKERS: tuple[str, ...] = ("csrt", "kcf", "nano", "vit")
 
@@ -46,16 +46,18 @@ def is_peer(name: str) -> bool:
     return name.lower() in PEER_TRACKERS
 
 
-def _model_paths(name: str, peer_models: Optional[str | Path]) -> dict[str, Path]:
+def peer_model_paths(name: str, peer_models: Optional[str | Path], label: str = "peer_models") -> dict[str, Path]:
+    """The ONNX files peer ``name`` needs from the folder ``peer_models`` (``{}`` for csrt/kcf), checked;
+    errors name the folder argument as ``label`` (the eval CLI passes ``--peer-models``)."""
     files = PEER_MODEL_FILES.get(name, {})
     if not files:
         return {}
     if peer_models is None:
         listed = " and ".join(files.values())
-        raise ValueError(f"tracker {name!r} needs --peer-models DIR, a folder holding {listed}")
+        raise ValueError(f"tracker {name!r} needs {label}, a folder holding {listed}")
     root = Path(peer_models)
     if not root.is_dir():
-        raise FileNotFoundError(f"--peer-models: folder not found: {root}")
+        raise FileNotFoundError(f"{label}: folder not found: {root}")
     paths = {}
     for key, fname in files.items():
         p = root / fname
@@ -109,7 +111,7 @@ class OpenCVTracker:
         if key not in PEER_TRACKERS:
             raise ValueError(f"unknown OpenCV peer tracker {name!r}; known: {', '.join(PEER_TRACKERS)}")
         self.name = key
-        self.model_paths = _model_paths(key, peer_models)
+        self.model_paths = peer_model_paths(key, peer_models)
         self._create = _factory(key, self.model_paths)
         self._tracker: Any = None
         self._box: Optional[np.ndarray] = None

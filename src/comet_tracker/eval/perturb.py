@@ -66,12 +66,12 @@ class Perturbation:
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
-            raise ValueError(f"--perturb: unknown kind {self.kind!r}; known: {', '.join(KINDS)}")
+            raise ValueError(f"perturbation: unknown kind {self.kind!r}; known: {', '.join(KINDS)}")
         v = self.value
         if not math.isfinite(v) or v < 0:
-            raise ValueError(f"--perturb {self.kind}: expected a finite value >= 0, got {v!r}")
+            raise ValueError(f"perturbation {self.kind}: expected a finite value >= 0, got {v!r}")
         if self.kind in ("occlusion", "out_of_view", "frame_drop") and (v != int(v) or v < 1):
-            raise ValueError(f"--perturb {self.kind}: expected a whole number of frames >= 1, got {v!r}")
+            raise ValueError(f"perturbation {self.kind}: expected a whole number of frames >= 1, got {v!r}")
 
     @property
     def text(self) -> str:
@@ -84,21 +84,25 @@ class Perturbation:
         return np.random.default_rng(int.from_bytes(digest[:8], "little"))
 
 
-def parse_perturbations(items: Optional[Iterable[str]]) -> list[Perturbation]:
-    """``["camera_shake=30", ...]`` -> perturbations in application order; errors name ``--perturb``."""
+def parse_perturbations(items: Optional[Iterable[str]], label: str = "perturbation") -> list[Perturbation]:
+    """``["camera_shake=30", ...]`` -> perturbations in application order; errors begin with ``label``
+    (the eval runner passes how its caller names the argument, e.g. the CLI's ``--perturb``)."""
     out: dict[str, Perturbation] = {}
     for item in items or []:
         kind, sep, value = str(item).partition("=")
         kind = kind.strip()
         if not sep:
-            raise ValueError(f"--perturb: expected KIND=VALUE (e.g. camera_shake=30), got {item!r}")
+            raise ValueError(f"{label}: expected KIND=VALUE (e.g. camera_shake=30), got {item!r}")
         try:
             v = float(value)
         except ValueError:
-            raise ValueError(f"--perturb {kind}: expected a number, got {value!r}") from None
-        p = Perturbation(kind, v)
+            raise ValueError(f"{label} {kind}: expected a number, got {value!r}") from None
+        try:
+            p = Perturbation(kind, v)
+        except ValueError as exc:
+            raise ValueError(str(exc).replace("perturbation", label, 1)) from None
         if kind in out:
-            raise ValueError(f"--perturb: {kind} given twice")
+            raise ValueError(f"{label}: {kind} given twice")
         out[kind] = p
     return [out[k] for k in KINDS if k in out]
 
@@ -160,7 +164,7 @@ def _out_of_view_shifts(p: Perturbation, boxes: np.ndarray, size: tuple[int, int
     N = int(p.value)
     ramp = PAN_RAMP
     if n < N + 2 * ramp + 2:
-        raise ValueError(f"--perturb {p.text}: sequence {name!r} has {n} frames, too few for {N} frames out "
+        raise ValueError(f"perturbation {p.text}: sequence {name!r} has {n} frames, too few for {N} frames out "
                          f"of view plus {ramp}-frame pans out and back")
     rng = p.rng(name)
     start = int(rng.integers(1 + ramp, n - N - ramp + 1))  # first frame out of view
@@ -198,7 +202,7 @@ def _occlusion(p: Perturbation, boxes: np.ndarray, visible: np.ndarray, size: tu
     n = boxes.shape[0]
     N = int(p.value)
     if n < N + 2:
-        raise ValueError(f"--perturb {p.text}: sequence {name!r} has {n} frames, too few to occlude {N}")
+        raise ValueError(f"perturbation {p.text}: sequence {name!r} has {n} frames, too few to occlude {N}")
     rng = p.rng(name)
     start = int(rng.integers(1, n - N + 1))
     rects: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -264,7 +268,7 @@ def perturb_sequence(seq: Sequence, perturbations: Seq[Perturbation]) -> Sequenc
         k = int(by_kind["frame_drop"].value)
         base = seq.subset(range(0, len(seq), k))
         if len(base) < 2:
-            raise ValueError(f"--perturb frame_drop={k}: sequence {seq.name!r} has {len(seq)} frames; keeping "
+            raise ValueError(f"perturbation frame_drop={k}: sequence {seq.name!r} has {len(seq)} frames; keeping "
                              f"every {k}-th leaves {len(base)}")
     first = base.frame(0)
     H, W = first.shape[:2]
@@ -298,7 +302,7 @@ def perturb_sequence(seq: Sequence, perturbations: Seq[Perturbation]) -> Sequenc
         visible[covered.start:covered.stop] = False
         extra_frames["occlusion"] = (covered.start, covered.stop)
     if not np.isfinite(boxes[0]).all() or not visible[0]:
-        raise ValueError(f"--perturb {perturbation_label(perts)}: sequence {seq.name!r} lost its first-frame box")
+        raise ValueError(f"perturbation {perturbation_label(perts)}: sequence {seq.name!r} lost its first-frame box")
     loader = _PerturbedFrames(base, mats if geometric else None, borders if geometric else None, patches, size)
     extra = dict(base.extra)
     extra["perturbations"] = perturbation_label(perts)

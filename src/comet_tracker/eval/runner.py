@@ -63,7 +63,7 @@ from .execution import (
 )
 from .identity import check_identity, read_settings, sequence_digests
 from .metrics import ABSENT_RULES, SizeErrors
-from .peers import PEER_TRACKERS, create_peer
+from .peers import PEER_TRACKERS, create_peer, peer_model_paths
 from .perturb import KINDS, Perturbation, parse_perturbations, perturb_sequences_or_report, perturbation_label
 from .results import atomic_write_text, find_results
 
@@ -148,6 +148,7 @@ def resolve_tracker(
         if model:
             raise ValueError(f"{name_of.get('model', 'model')} applies to COMET-family trackers, "
                              f"not to the OpenCV tracker {key!r}")
+        peer_model_paths(key.lower(), peer_models, name_of.get("peer_models", "peer_models"))  # fail before any run
         spec = TrackerSpec("peer", key.lower(), device, str(peer_models) if peer_models else None)
         return key.lower(), spec
     from ..models.zoo import looks_like_path
@@ -257,14 +258,14 @@ def _save_tracker_config(tracker: Any, folder: Path) -> None:
 # --------------------------------------------------------------------------------------------------
 # the experiment
 # --------------------------------------------------------------------------------------------------
-def _as_perturbations(value: Any) -> list[Perturbation]:
-    """``{"camera_shake": 30, ...}`` or ``["camera_shake=30", ...]`` -> perturbations in application order."""
+def _as_perturbations(value: Any, label: str = "perturbations") -> list[Perturbation]:
+    """``{"camera_shake": 30, ...}`` or ``["camera_shake=30", ...]`` -> perturbations in application order;
+    errors begin with ``label``."""
     if isinstance(value, Mapping):
-        perts = [Perturbation(str(kind), float(v)) for kind, v in value.items()]
-        return sorted(perts, key=lambda p: KINDS.index(p.kind))
+        value = [f"{kind}={v}" for kind, v in value.items()]
     if isinstance(value, str):
         value = [value]
-    return parse_perturbations(value)
+    return parse_perturbations(value, label)
 
 
 @dataclass
@@ -391,7 +392,7 @@ class Experiment:
         options = dict(self.dataset_options or {})
         broken: list[BrokenSequence] = []
         sequences = load_sequences(self.dataset, root, self.sequences, options, broken=broken, labels=self.labels)
-        perturbations = _as_perturbations(self.perturbations)
+        perturbations = _as_perturbations(self.perturbations, self._name("perturbations"))
         if perturbations:
             sequences, unusable = perturb_sequences_or_report(sequences, perturbations)
             broken += unusable
