@@ -15,7 +15,11 @@ for the true target size around the GT centre (plus a small random shift), ``--b
 are jittered around the GT, and the head's predicted IoU is compared with the true one; Algorithm 2
 (``refine_boxes`` with the model's ``TrackerConfig``) is run from every candidate. See
 ``comet_tracker/eval/calibration.py`` for the protocol and the metric definitions. Deterministic for
-a given ``--seed``; every model sees the same crops and boxes.
+a given ``--seed``; every model sees the same crops and boxes. ``--size-transfer`` adds Algorithm 2's
+size response (``comet_tracker/eval/size_transfer.py``): from boxes scaled x0.4 ... x2.5 in area
+around the GT, with the crop cut for that box as the tracker cuts it, the size the refinement returns;
+its ``bias`` (one frame from a perfect box) and ``gain`` (share of a start error removed per frame)
+tell a head that prefers small boxes from one whose size lags.
 """
 from __future__ import annotations
 
@@ -46,6 +50,9 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--threads", type=int, default=1, help="torch threads (the backbone's ONNX Runtime threads follow)")
     ap.add_argument("--json", type=Path, default=None, metavar="PATH", help="also write the results as JSON")
     ap.add_argument("--per-frame", action="store_true", help="include per-frame figures in the JSON")
+    ap.add_argument("--size-transfer", action="store_true",
+                    help="also measure Algorithm 2's size response (comet_tracker/eval/size_transfer.py): the size "
+                         "bias of one frame from a perfect box and the share of a start error removed per frame")
     args = ap.parse_args(argv)
 
     import torch
@@ -62,6 +69,7 @@ def main(argv: list[str]) -> int:
         load_model,
         result_to_dict,
     )
+    from comet_tracker.eval.size_transfer import format_transfer, size_transfer, summarize_transfer
     from comet_tracker.hardware import cpu_model
 
     t_start = time.perf_counter()
@@ -91,12 +99,15 @@ def main(argv: list[str]) -> int:
         if not seqs:
             raise CalibrationError(f"--data {data}: no sequences")
         models = [load_model(m, **overrides) for m in (args.model or ["comet-lite0"])]
-        results = []
+        results, transfers = [], []
+        log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
         for spec, (label, tracker) in zip(args.model or ["comet-lite0"], models):
             try:
-                results.append(
-                    calibrate_model(tracker, seqs, config, label=label, spec=spec, progress=lambda s: print(s, file=sys.stderr, flush=True))
-                )
+                results.append(calibrate_model(tracker, seqs, config, label=label, spec=spec, progress=log))
+                if args.size_transfer:
+                    transfers.append(size_transfer(tracker, seqs, frames_per_sequence=args.frames_per_sequence,
+                                                   seed=args.seed, center_shift=args.center_shift, label=label,
+                                                   progress=log))
             finally:
                 tracker.close()
     except (CalibrationError, ValueError, FileNotFoundError, OSError) as exc:
@@ -110,6 +121,9 @@ def main(argv: list[str]) -> int:
         f"centre shift {config.center_shift}; wall {wall:.1f} s"
     )
     print(format_table(results))
+    if transfers:
+        print()
+        print(format_transfer(transfers))
     if args.json is not None:
         out = {
             "cpu": cpu_model(),
@@ -122,6 +136,12 @@ def main(argv: list[str]) -> int:
             "command": ["python", "benchmarks/iou_calibration.py", *argv],
             "models": [result_to_dict(r, per_frame=args.per_frame) for r in results],
         }
+        if transfers:
+            out["size_transfer"] = [
+                {"label": t.label, "overall": summarize_transfer(t.starts, t.outputs),
+                 "sequences": {n: summarize_transfer(t.starts, o) for n, o in t.by_sequence.items()}}
+                for t in transfers
+            ]
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(out, indent=2) + "\n")
         print(f"wrote {args.json}")

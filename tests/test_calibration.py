@@ -181,3 +181,34 @@ def test_single_visible_frame_is_skipped(tmp_path, lite_tracker):
     seq = load_dataset("folder", tmp_path)[0]
     r = cal.calibrate_sequence(lite_tracker[1], seq, cal.CalibrationConfig(frames_per_sequence=2, boxes=4))
     assert r.skipped and "only one frame" in r.note
+
+
+def test_size_transfer_summary_reads_bias_and_gain():
+    from comet_tracker.eval.size_transfer import START_LOG_AREAS, summarize_transfer
+
+    # a refiner that removes 40 % of any start error and shrinks by 0.05 on top: gain 0.4, bias -0.05
+    outs = [[0.6 * s - 0.05, 0.6 * s - 0.05] for s in START_LOG_AREAS]
+    m = summarize_transfer(START_LOG_AREAS, outs)
+    assert m["bias"] == pytest.approx(-0.05) and m["gain"] == pytest.approx(0.4)
+    assert m["response"] == pytest.approx([0.6 * s - 0.05 for s in START_LOG_AREAS]) and m["samples"] == [2] * 5
+    frozen = summarize_transfer(START_LOG_AREAS, [[s] for s in START_LOG_AREAS])  # the size never moves
+    assert frozen["gain"] == pytest.approx(0.0) and frozen["bias"] == 0.0
+
+
+@pytest.mark.slow
+def test_size_transfer_on_tiny_dataset(tiny_data, lite_tracker):
+    from comet_tracker.data import load_dataset
+    from comet_tracker.eval.size_transfer import format_transfer, size_transfer, summarize_transfer
+
+    label, tracker = lite_tracker
+    seqs = load_dataset("folder", tiny_data)
+    r = size_transfer(tracker, seqs, frames_per_sequence=2, repeats=2, seed=3, label=label)
+    assert set(r.by_sequence) == {"rect"}  # the sequence without a visible frame is left out
+    assert [len(v) for v in r.outputs] == [4] * len(r.starts)  # 2 frames x 2 repeats per start
+    m = summarize_transfer(r.starts, r.outputs)
+    assert all(math.isfinite(v) for v in m["response"]) and math.isfinite(m["bias"]) and math.isfinite(m["gain"])
+    # Algorithm 2 moves a size towards the target's, never past the other side: outputs keep the starts' order
+    assert m["response"][0] < m["response"][2] < m["response"][-1]
+    assert "ALL" in format_transfer([r]) and "gain" in format_transfer([r])
+    again = size_transfer(tracker, seqs, frames_per_sequence=2, repeats=2, seed=3, label=label)
+    assert again.outputs == r.outputs  # deterministic for a seed
