@@ -22,6 +22,10 @@ Frames are rendered lazily and reproducibly from ``(WarpPairConfig, seed)``.
 
 On-disk layout: none. The data is generated in memory, so there is no ``ROOT/`` tree to read; the
 ``root`` argument of :func:`load` is None or a TOML file of :class:`WarpPairConfig` fields.
+
+This module holds the config, the plan of a sequence (every random draw, in a fixed order) with its
+rendering, and the dataset API; the source images are found in :mod:`.warp_sources` and the affine
+warps, paths and boxes are computed in :mod:`.warp_geometry`.
 """
 
 from __future__ import annotations
@@ -34,13 +38,13 @@ from typing import Any, Optional, Sequence as Seq
 import cv2
 import numpy as np
 
-from ..caches import BoundedCache
 from ..config import ConfigError
 from . import backgrounds as bg
 from .generated import as_config, check_load_arguments, named_sequences, split_seed
 from .sequence import Sequence
-from .synth_objects import make_model, project_vertices, shade_colours, visible_faces
-from .synth_raster import clip_convex_polygon, render_layer
+from .synth_raster import clip_convex_polygon
+from .warp_geometry import affine, box_of_shape, fit_view, random_walk, random_walk_2d
+from .warp_sources import PROCEDURAL_POOL, WarpSource, box_sums, image_sources, read_source, texture_integrals
 
 __all__ = ["WarpPairConfig", "load", "make_sequence", "image_sources", "SOURCE_KINDS"]
 
@@ -150,277 +154,149 @@ class WarpPairConfig:
 
 
 # --------------------------------------------------------------------------------------------------
-# sources
-# --------------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class _Source:
-    name: str
-    path: Optional[Path]  # image or video file; None for procedural
-    index: int  # video still index, or procedural scene seed
-
-
-def image_sources(config: WarpPairConfig) -> list[_Source]:
-    """The real images this config draws from, in a fixed order; empty on a machine without any."""
-    out: list[_Source] = []
-    if "opencv_photos" in config.sources:
-        out += [_Source(p.name, p, 0) for p in bg.photo_paths(opencv=True, skimage=False)]
-    if "opencv_videos" in config.sources:
-        for p in bg.video_paths():
-            out += [_Source(f"{p.name}#{i}", p, i) for i in range(config.video_frames)]
-    if "skimage" in config.sources:
-        out += [_Source(f"skimage:{p.name}", p, 0) for p in bg.photo_paths(opencv=False, skimage=True)]
-    if "extra" in config.sources and config.extra_paths:
-        out += [_Source(p.name, p, 0) for p in bg.image_files(config.extra_paths)]
-    return out
-
-
-_PROCEDURAL_POOL = 24  # procedural scenes drawn from (all of them stay cached)
-_procedural_sources: BoundedCache[int, np.ndarray] = BoundedCache(_PROCEDURAL_POOL, name="procedural warp sources")
-
-
-def _procedural_source(index: int) -> np.ndarray:
-    """Aerial ground with a scattering of drawn vehicles, people and boats (the offline fallback), cached."""
-    return _procedural_sources.get_or_create(index, lambda: _draw_procedural_source(index))
-
-
-def _draw_procedural_source(index: int) -> np.ndarray:
-    rng = np.random.default_rng(np.random.SeedSequence([index, 0xA11]))
-    kind = ("rural", "urban", "park", "water")[index % 4]
-    w, h = 640, 480
-    gsd = rng.uniform(2.0, 6.0)
-    img = bg.procedural_scene(kind, w, h, rng, gsd=gsd)
-    classes = ("boat",) if kind == "water" else ("car", "truck", "bus", "person")
-    sun = np.array([0.4, 0.3, 0.87])
-    for _ in range(int(rng.integers(8, 20))):
-        model = make_model(str(rng.choice(classes)), rng)
-        pos = np.array([[rng.uniform(20, w - 20), rng.uniform(20, h - 20)]])
-        heading = float(rng.uniform(-math.pi, math.pi))
-        tilt = 0.3
-        verts = project_vertices(model.local_vertices(), pos, np.array([heading]), gsd, tilt)[0]
-        vis = np.flatnonzero(visible_faces(model, heading, tilt))
-        polys = [verts[model.faces[i][0]] for i in vis]
-        cols = shade_colours(model, heading, sun, 0.55)[vis]
-        render_layer(img, polys, cols)
-    img.setflags(write=False)
-    return img
-
-
-def _source_image(src: _Source) -> np.ndarray:
-    if src.path is None:
-        return _procedural_source(src.index)
-    if src.path.suffix.lower() in (".avi", ".mp4", ".mov", ".mkv"):
-        frames = bg.load_video_frames(src.path, count=max(src.index + 1, 1))
-        return frames[min(src.index, len(frames) - 1)]
-    return bg.load_image(src.path)
-
-
-# keyed on the whole source and the image shape (two photos may share a file name)
-_integral_images: BoundedCache[tuple, tuple[np.ndarray, np.ndarray]] = BoundedCache(
-    64, name="warp-pair integral images"
-)
-
-
-def _integrals(src: _Source, img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Integral images of gradient magnitude and of RGB: texture and contrast of any box in O(1); cached."""
-    return _integral_images.get_or_create((src, img.shape), lambda: _make_integrals(img))
-
-
-def _make_integrals(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    gray = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY).astype(np.float32)
-    gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3)
-    gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)
-    grad = cv2.integral(np.sqrt(gx * gx + gy * gy), sdepth=cv2.CV_64F)
-    rgb = cv2.integral(img, sdepth=cv2.CV_64F)
-    return grad, rgb
-
-
-def _box_sums(integ: np.ndarray, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray) -> np.ndarray:
-    return integ[y1, x1] - integ[y0, x1] - integ[y1, x0] + integ[y0, x0]
-
-
-# --------------------------------------------------------------------------------------------------
-# geometry helpers
-# --------------------------------------------------------------------------------------------------
-def _affine(centre_out: np.ndarray, centre_src: np.ndarray, scale: float, angle: float, shear: float) -> np.ndarray:
-    """2x3 affine: p_out = centre_out + s R(angle) Sh(shear) (p_src - centre_src)."""
-    c, s = math.cos(angle), math.sin(angle)
-    L = scale * np.array([[c, -s], [s, c]]) @ np.array([[1.0, shear], [0.0, 1.0]])
-    t = centre_out - L @ centre_src
-    return np.hstack([L, t[:, None]])
-
-
-def _box_of_shape(A: np.ndarray, box: np.ndarray, ellipse: bool) -> np.ndarray:
-    """xyxy box of the warped source box (its 4 corners) or of its inscribed ellipse (analytic)."""
-    x, y, w, h = box
-    L, t = A[:, :2], A[:, 2]
-    if ellipse:
-        c = L @ np.array([x + w / 2, y + h / 2]) + t
-        ex = math.hypot(L[0, 0] * w / 2, L[0, 1] * h / 2)
-        ey = math.hypot(L[1, 0] * w / 2, L[1, 1] * h / 2)
-        return np.array([c[0] - ex, c[1] - ey, c[0] + ex, c[1] + ey])
-    corners = np.array([[x, y], [x + w, y], [x + w, y + h], [x, y + h]])
-    q = corners @ L.T + t
-    return np.r_[q.min(0), q.max(0)]
-
-
-def _random_walk(rng: np.random.Generator, n: int, std: float, smooth: float = 3.0) -> np.ndarray:
-    """Cumulative sum of smoothed Gaussian steps, starting at 0."""
-    steps = rng.normal(0.0, std, n)
-    if n > 3 and smooth > 0:
-        r = int(3 * smooth)
-        k = np.exp(-0.5 * (np.arange(-r, r + 1) / smooth) ** 2)
-        k /= k.sum()
-        # Smoothing shrinks the step variance; scale back so ``std`` stays the per-frame spread.
-        steps = np.convolve(np.pad(steps, r, mode="edge"), k, mode="valid") / math.sqrt(float((k**2).sum()))
-    out = np.cumsum(steps)
-    return out - out[0]
-
-
-def _fit_view(A: np.ndarray, src_wh: tuple[int, int], out_wh: tuple[int, int]) -> np.ndarray:
-    """Shift an affine so the whole output frame maps inside the source image (no mirrored borders)."""
-    W, H = out_wh
-    Ws, Hs = src_wh
-    L, t = A[:, :2], A[:, 2].copy()
-    Linv = np.linalg.inv(L)
-    corners = np.array([[0, 0], [W, 0], [W, H], [0, H]], np.float64)
-    for _ in range(6):
-        src = (corners - t) @ Linv.T
-        lo = np.minimum(src.min(0), [0, 0])
-        hi = np.maximum(src.max(0) - [Ws, Hs], [0, 0])
-        shift = -lo - hi  # move the view window inside, in source coordinates
-        if np.allclose(shift, 0):
-            break
-        t = t - L @ shift
-    return np.hstack([L, t[:, None]])
-
-
-# --------------------------------------------------------------------------------------------------
 # planning and rendering
 # --------------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class _TargetPath:
+    """The target's own path through the frames: where its source centre lands, and how it is turned."""
+
+    centre: np.ndarray  # (n, 2) frame position of the source box centre
+    source_centre: np.ndarray  # (2,) the source box centre, in source pixels
+    scale: float  # source-to-frame scale at log-scale 0
+    angle0: float  # rotation at frame 0 (radians), which distractors start from
+    angle: np.ndarray  # (n,) rotation per frame (radians)
+    log_scale: np.ndarray  # (n,) log of the scale relative to ``scale``
+    shear: np.ndarray  # (n,)
+    diag: float  # frame diagonal, the unit of the translation steps
+
+    def warp(self, k: int, shift: Optional[np.ndarray] = None) -> np.ndarray:
+        """Source-to-frame affine of the target at frame ``k``, its centre moved by ``shift``."""
+        centre = self.centre[k] if shift is None else self.centre[k] + shift
+        return affine(centre, self.source_centre, self.scale * math.exp(self.log_scale[k]), self.angle[k], self.shear[k])
+
+
 class _WarpPlan:
-    def __init__(self, config: WarpPairConfig, seed: int, sources: list[_Source]) -> None:
+    """Every random draw of one warp sequence, in a fixed order from one generator, and its rendering.
+
+    The constructor draws, in this order: the source, the mode, the base scale, the target box, the
+    target's path, then (paste mode) the background and its camera path, the matte and the distractors,
+    then the photometric plan. The order is the reproducibility contract: a sequence is the same for
+    the same ``(config, seed, sources)``. Frames are rendered from the plan on demand (:meth:`render`).
+    """
+
+    def __init__(self, config: WarpPairConfig, seed: int, sources: list[WarpSource]) -> None:
         cfg = self.config = config
         self.seed = int(seed)
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0x3A]))
-        n = self.n = cfg.frames
-        if sources:
-            self.source = sources[int(rng.integers(0, len(sources)))]
-        else:
-            i = int(rng.integers(0, _PROCEDURAL_POOL))
-            self.source = _Source(f"procedural:{i}", None, i)
-        img = _source_image(self.source)
+        self.n = cfg.frames
+        self.source = self._pick_source(rng, sources)
+        img = read_source(self.source)
         Hs, Ws = img.shape[:2]
-        if cfg.width:
-            W, H = cfg.width, cfg.height
-        else:
-            # A view smaller than the source, but not tiny for small sources (at least 240 px high).
-            f = min(max(cfg.output_scale, min(1.0, 240.0 / min(Ws, Hs))), cfg.max_side / max(Ws, Hs))
-            W, H = max(32, int(round(Ws * f))), max(32, int(round(Hs * f)))
-        self.W, self.H = W, H
+        self.W, self.H = self._view_size(Ws, Hs)
         self.paste = rng.random() < cfg.paste_probability
-        # Base scale: the source must cover the whole output at every rotation and scale of the path,
-        # so no mirrored border ever shows (a mirrored border could duplicate the target).
+        s0 = self._min_scale(Ws, Hs) * rng.uniform(1.0, 1.5)
+        # target box: textured, sized in output pixels at frame 0
+        size_out = math.exp(rng.uniform(math.log(cfg.target_size[0]), math.log(cfg.target_size[1])))
+        size_out = min(size_out, max(cfg.target_size[0], 0.25 * min(self.W, self.H)))
+        self.src_box = self._pick_box(rng, texture_integrals(self.source, img), size_out / s0, (Ws, Hs))  # x, y, w, h
+        path = self._target_path(rng, s0)
+        self.ellipse = False
+        self.distractors: list[dict] = []
+        if self.paste:
+            self._plan_paste(rng, sources, path, size_out)
+        else:
+            self.bg_warps = np.array([fit_view(path.warp(k), (Ws, Hs), (self.W, self.H)) for k in range(self.n)])
+            self.target_warps = self.bg_warps
+            self.bg_source = self.source
+        self._plan_photometric(rng)
+        self._ground_truth()
+
+    @staticmethod
+    def _pick_source(rng: np.random.Generator, sources: list[WarpSource]) -> WarpSource:
+        if sources:
+            return sources[int(rng.integers(0, len(sources)))]
+        i = int(rng.integers(0, PROCEDURAL_POOL))
+        return WarpSource(f"procedural:{i}", None, i)
+
+    def _view_size(self, Ws: int, Hs: int) -> tuple[int, int]:
+        """Output size: the configured one, or a view smaller than the source (at least 240 px high)."""
+        cfg = self.config
+        if cfg.width:
+            return cfg.width, cfg.height
+        f = min(max(cfg.output_scale, min(1.0, 240.0 / min(Ws, Hs))), cfg.max_side / max(Ws, Hs))
+        return max(32, int(round(Ws * f))), max(32, int(round(Hs * f)))
+
+    def _min_scale(self, Ws: int, Hs: int) -> float:
+        """Smallest base scale at which the source covers the whole output at every rotation and scale of
+        the path, so no mirrored border ever shows (a mirrored border could duplicate the target)."""
+        cfg, W, H = self.config, self.W, self.H
         max_rot = math.radians(cfg.max_rotation_deg)
         cover = max(
             max((W * abs(math.cos(a)) + H * abs(math.sin(a))) / Ws, (W * abs(math.sin(a)) + H * abs(math.cos(a))) / Hs)
             for a in (0.0, max_rot)
         )
-        s_lo = cover * 1.05 / cfg.scale_range[0]
-        s0 = s_lo * rng.uniform(1.0, 1.5)
+        return cover * 1.05 / cfg.scale_range[0]
 
-        # target box: textured, sized in output pixels at frame 0
-        size_out = math.exp(rng.uniform(math.log(cfg.target_size[0]), math.log(cfg.target_size[1])))
-        size_out = min(size_out, max(cfg.target_size[0], 0.25 * min(W, H)))
-        integ = _integrals(self.source, img)
-        best = self._pick_box(rng, integ, size_out / s0, (Ws, Hs))
-        self.src_box = best  # x, y, w, h in source px
-
-        # paths
+    def _target_path(self, rng: np.random.Generator, s0: float) -> _TargetPath:
+        """Random walks of the target's rotation, scale, shear and position, from a random start."""
+        cfg, n, W, H = self.config, self.n, self.W, self.H
+        max_rot = math.radians(cfg.max_rotation_deg)
         diag = math.hypot(W, H)
         ang0 = math.radians(rng.uniform(-0.5, 0.5) * cfg.max_rotation_deg)
-        angle = np.clip(ang0 + np.radians(_random_walk(rng, n, cfg.rotation_deg)), -max_rot, max_rot)
-        logs = np.clip(_random_walk(rng, n, cfg.scale), math.log(cfg.scale_range[0]), math.log(cfg.scale_range[1]))
-        shear = np.clip(_random_walk(rng, n, cfg.shear), -0.2, 0.2)
+        angle = np.clip(ang0 + np.radians(random_walk(rng, n, cfg.rotation_deg)), -max_rot, max_rot)
+        logs = np.clip(random_walk(rng, n, cfg.scale), math.log(cfg.scale_range[0]), math.log(cfg.scale_range[1]))
+        shear = np.clip(random_walk(rng, n, cfg.shear), -0.2, 0.2)
         c0 = np.array([rng.uniform(0.2, 0.8) * W, rng.uniform(0.2, 0.8) * H])
-        path = c0 + np.stack(
-            [_random_walk(rng, n, cfg.translation * diag), _random_walk(rng, n, cfg.translation * diag)], 1
-        )
-        bx, by, bw, bh = best
-        src_c = np.array([bx + bw / 2, by + bh / 2])
-        self.ellipse = False
-        self.distractors: list[dict] = []
-        if not self.paste:
-            warps = []
-            for k in range(n):
-                A = _affine(path[k], src_c, s0 * math.exp(logs[k]), angle[k], shear[k])
-                warps.append(_fit_view(A, (Ws, Hs), (W, H)))
-            self.bg_warps = np.array(warps)
-            self.target_warps = self.bg_warps
-            self.bg_source = self.source
-        else:
-            # Background: another image, or now and then the target's own image (whose original target
-            # then stays in view as a perfect look-alike), moving on its own camera path.
-            others = [s for s in sources if s.name != self.source.name]
-            if rng.random() < cfg.paste_same_image_probability:
-                self.bg_source = self.source
-            elif others:
-                self.bg_source = others[int(rng.integers(0, len(others)))]
-            else:
-                self.bg_source = _Source(
-                    f"procedural:{(self.source.index + 1) % _PROCEDURAL_POOL}",
-                    None,
-                    (self.source.index + 1) % _PROCEDURAL_POOL,
-                )
-            bimg = _source_image(self.bg_source)
-            bh_, bw_ = bimg.shape[:2]
-            bs = max(W / bw_, H / bh_) * 1.05 * rng.uniform(1.0, 1.5)
-            cam = np.array([bw_ / 2, bh_ / 2])
-            cam_path = np.stack(
-                [_random_walk(rng, n, cfg.translation * diag), _random_walk(rng, n, cfg.translation * diag)], 1
-            )
-            cam_ang = np.radians(_random_walk(rng, n, cfg.rotation_deg * 0.5))
-            self.bg_warps = np.array(
-                [
-                    _fit_view(
-                        _affine(np.array([W / 2, H / 2]) + cam_path[k], cam, bs, cam_ang[k], 0.0), (bw_, bh_), (W, H)
-                    )
-                    for k in range(n)
-                ]
-            )
-            self.ellipse = rng.random() < cfg.ellipse_probability
-            # The target moves on its own relative to the ground: path + its own rotation/scale.
-            self.target_warps = np.array(
-                [
-                    _affine(path[k] + cam_path[k] * 0.5, src_c, s0 * math.exp(logs[k]), angle[k], shear[k])
-                    for k in range(n)
-                ]
-            )
-            self.colour_gain = np.ones(3)
-            if rng.random() < cfg.distractor_probability and cfg.max_distractors > 0:
-                for _ in range(int(rng.integers(1, cfg.max_distractors + 1))):
-                    off = rng.normal(0, 1, 2)
-                    off *= rng.uniform(1.5, 5.0) * size_out / (np.linalg.norm(off) + 1e-12)
-                    d_path = (
-                        path
-                        + off
-                        + np.stack(
-                            [
-                                _random_walk(rng, n, cfg.translation * diag),
-                                _random_walk(rng, n, cfg.translation * diag),
-                            ],
-                            1,
-                        )
-                    )
-                    d_scale = s0 * rng.uniform(0.8, 1.25)
-                    d_ang = (
-                        ang0 + math.radians(rng.uniform(-40, 40)) + np.radians(_random_walk(rng, n, cfg.rotation_deg))
-                    )
-                    dw = np.array(
-                        [_affine(d_path[k] + cam_path[k] * 0.5, src_c, d_scale, d_ang[k], 0.0) for k in range(n)]
-                    )
-                    self.distractors.append({"warps": dw, "gain": rng.uniform(0.85, 1.15, 3)})
+        centre = c0 + random_walk_2d(rng, n, cfg.translation * diag)
+        bx, by, bw, bh = self.src_box
+        return _TargetPath(centre, np.array([bx + bw / 2, by + bh / 2]), s0, ang0, angle, logs, shear, diag)
 
-        # photometric plan
+    def _pick_background(self, rng: np.random.Generator, sources: list[WarpSource]) -> WarpSource:
+        """Another image, or now and then the target's own image (whose original target then stays in
+        view as a perfect look-alike); the next procedural scene where there is no other image."""
+        others = [s for s in sources if s.name != self.source.name]
+        if rng.random() < self.config.paste_same_image_probability:
+            return self.source
+        if others:
+            return others[int(rng.integers(0, len(others)))]
+        i = (self.source.index + 1) % PROCEDURAL_POOL
+        return WarpSource(f"procedural:{i}", None, i)
+
+    def _plan_paste(self, rng: np.random.Generator, sources: list[WarpSource], path: _TargetPath, size_out: float) -> None:
+        """Paste mode: a background on its own camera path, the target moving over it, and look-alikes."""
+        cfg, n, W, H = self.config, self.n, self.W, self.H
+        self.bg_source = self._pick_background(rng, sources)
+        bh_, bw_ = read_source(self.bg_source).shape[:2]
+        bs = max(W / bw_, H / bh_) * 1.05 * rng.uniform(1.0, 1.5)
+        cam = np.array([bw_ / 2, bh_ / 2])
+        cam_path = random_walk_2d(rng, n, cfg.translation * path.diag)
+        cam_ang = np.radians(random_walk(rng, n, cfg.rotation_deg * 0.5))
+        self.bg_warps = np.array([
+            fit_view(affine(np.array([W / 2, H / 2]) + cam_path[k], cam, bs, cam_ang[k], 0.0), (bw_, bh_), (W, H))
+            for k in range(n)
+        ])  # fmt: skip
+        self.ellipse = rng.random() < cfg.ellipse_probability
+        # The target moves on its own relative to the ground: path + its own rotation/scale.
+        self.target_warps = np.array([path.warp(k, cam_path[k] * 0.5) for k in range(n)])
+        self.colour_gain = np.ones(3)
+        if rng.random() < cfg.distractor_probability and cfg.max_distractors > 0:
+            for _ in range(int(rng.integers(1, cfg.max_distractors + 1))):
+                self.distractors.append(self._distractor(rng, path, cam_path, size_out))
+
+    def _distractor(self, rng: np.random.Generator, path: _TargetPath, cam_path: np.ndarray, size_out: float) -> dict:
+        """A look-alike copy of the target: nearby, on a path of its own, rescaled, turned, colour-jittered."""
+        cfg, n = self.config, self.n
+        off = rng.normal(0, 1, 2)
+        off *= rng.uniform(1.5, 5.0) * size_out / (np.linalg.norm(off) + 1e-12)
+        d_path = path.centre + off + random_walk_2d(rng, n, cfg.translation * path.diag)
+        d_scale = path.scale * rng.uniform(0.8, 1.25)
+        d_ang = path.angle0 + math.radians(rng.uniform(-40, 40)) + np.radians(random_walk(rng, n, cfg.rotation_deg))
+        dw = np.array([affine(d_path[k] + cam_path[k] * 0.5, path.source_centre, d_scale, d_ang[k], 0.0) for k in range(n)])
+        return {"warps": dw, "gain": rng.uniform(0.85, 1.15, 3)}
+
+    def _plan_photometric(self, rng: np.random.Generator) -> None:
+        """Blur, motion blur, noise, JPEG quality, and the brightness and contrast drift over the frames."""
+        cfg, n = self.config, self.n
         self.blur = rng.uniform(*cfg.blur_sigma) if rng.random() < cfg.blur_probability else 0.0
         self.motion_blur = rng.uniform(*cfg.motion_blur_length) if rng.random() < cfg.motion_blur_probability else 0.0
         self.noise = rng.uniform(*cfg.noise_sigma) if rng.random() < cfg.noise_probability else 0.0
@@ -429,11 +305,10 @@ class _WarpPlan:
             if rng.random() < cfg.jpeg_probability
             else 0
         )
-        self.gain = 1.0 + np.clip(_random_walk(rng, n, cfg.brightness / 4), -cfg.brightness, cfg.brightness)
-        self.contrast = 1.0 + np.clip(_random_walk(rng, n, cfg.contrast / 4), -cfg.contrast, cfg.contrast)
+        self.gain = 1.0 + np.clip(random_walk(rng, n, cfg.brightness / 4), -cfg.brightness, cfg.brightness)
+        self.contrast = 1.0 + np.clip(random_walk(rng, n, cfg.contrast / 4), -cfg.contrast, cfg.contrast)
         self.gain *= 1.0 + rng.uniform(-cfg.brightness, cfg.brightness)
         self.motion_dir = rng.uniform(0, math.pi, n)
-        self._ground_truth()
 
     def _pick_box(
         self, rng: np.random.Generator, integ: tuple[np.ndarray, np.ndarray], size: float, src_wh: tuple[int, int]
@@ -460,8 +335,8 @@ class _WarpPlan:
         x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
         x1, y1 = np.minimum(np.ceil(x + w).astype(int), Ws), np.minimum(np.ceil(y + h).astype(int), Hs)
         area = np.maximum((x1 - x0) * (y1 - y0), 1)
-        texture = _box_sums(grad, x0, y0, x1, y1) / area
-        inside = _box_sums(rgb, x0, y0, x1, y1) / area[:, None]
+        texture = box_sums(grad, x0, y0, x1, y1) / area
+        inside = box_sums(rgb, x0, y0, x1, y1) / area[:, None]
         # Contrast with each of the four strips around the box; the weakest side counts, so a box
         # straddling one long edge (road/grass) scores low and a blob standing out on all sides high.
         bw, bh = np.maximum((x1 - x0) // 2, 1), np.maximum((y1 - y0) // 2, 1)
@@ -474,7 +349,7 @@ class _WarpPlan:
         contrast = np.full(k, np.inf)
         for sx0, sy0, sx1, sy1 in sides:
             sa = (sx1 - sx0) * (sy1 - sy0)
-            mean = _box_sums(rgb, sx0, sy0, sx1, sy1) / np.maximum(sa, 1)[:, None]
+            mean = box_sums(rgb, sx0, sy0, sx1, sy1) / np.maximum(sa, 1)[:, None]
             c = np.where(sa > 0, np.linalg.norm(inside - mean, axis=1), np.inf)  # no strip at the border
             contrast = np.minimum(contrast, c)
         contrast[~np.isfinite(contrast)] = 0.0
@@ -488,7 +363,7 @@ class _WarpPlan:
         boxes = np.full((n, 4), np.nan)
         full = np.zeros((n, 4))
         for k in range(n):
-            b = _box_of_shape(self.target_warps[k], self.src_box, self.ellipse)
+            b = box_of_shape(self.target_warps[k], self.src_box, self.ellipse)
             full[k] = b
             c = np.clip(b, [0, 0, 0, 0], [W, H, W, H])
             w, h = c[2] - c[0], c[3] - c[1]
@@ -516,7 +391,7 @@ class _WarpPlan:
         for k in range(n):
             rows = []
             for d in self.distractors:
-                b = np.clip(_box_of_shape(d["warps"][k], self.src_box, self.ellipse), 0, [W, H, W, H])
+                b = np.clip(box_of_shape(d["warps"][k], self.src_box, self.ellipse), 0, [W, H, W, H])
                 if b[2] > b[0] and b[3] > b[1]:
                     rows.append((b[0], b[1], b[2] - b[0], b[3] - b[1]))
             self.distractor_boxes.append(np.array(rows, np.float64).reshape(-1, 4))
@@ -524,7 +399,7 @@ class _WarpPlan:
     # ---------------------------------------------------------------------------------------------
     def _matte(self, ss: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(patch RGB float32, alpha float32) of the target in source pixels, with 1 px of context."""
-        img = _source_image(self.source)
+        img = read_source(self.source)
         x, y, w, h = self.src_box
         x0, y0 = int(math.floor(x)) - 1, int(math.floor(y)) - 1
         x1, y1 = int(math.ceil(x + w)) + 1, int(math.ceil(y + h)) + 1
@@ -580,13 +455,13 @@ class _WarpPlan:
 
     def source_image(self) -> np.ndarray:
         """The (read-only) image the target was cut from."""
-        return _source_image(self.source)
+        return read_source(self.source)
 
     def render(self, k: int) -> np.ndarray:
         if not 0 <= k < self.n:
             raise IndexError(f"frame {k} out of range ({self.n} frames)")
         W, H = self.W, self.H
-        bimg = _source_image(self.bg_source)
+        bimg = read_source(self.bg_source)
         frame = cv2.warpAffine(
             bimg, self.bg_warps[k], (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101
         )
@@ -644,7 +519,7 @@ def make_sequence(
     config: Optional[WarpPairConfig] = None,
     seed: int = 0,
     name: Optional[str] = None,
-    sources: Optional[list[_Source]] = None,
+    sources: Optional[list[WarpSource]] = None,
 ) -> Sequence:
     """One lazily rendered warp sequence, fully determined by ``(config, seed)`` and the sources present."""
     cfg = _as_config(config)

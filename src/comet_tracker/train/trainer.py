@@ -28,6 +28,12 @@ Outputs in ``OUT``: ``config.toml`` / ``config.json`` (resolved, with dataset ro
 ``checkpoints/``, ``train_log.csv`` (always), ``tensorboard/`` (when tensorboard is installed),
 ``head.safetensors`` + ``head.json`` (the final head, loadable by ``load_head`` / ``load_tracker``)
 and ``summary.json``.
+
+This module is the run itself (``_Run``: setup, the step loop, validation, checkpoints, logs). What
+it is built from lives beside it: ``datasets.py`` (the pair samplers from the config's datasets),
+``model_setup.py`` (backbone, network, initial head, loss), ``loaders.py`` (DataLoaders and the
+feature-pool wiring), ``stopping.py`` (stop signals and the resume tests' fault injection),
+``features.py``, ``distributed.py``, ``run_log.py`` and ``checkpointing.py``.
 """
 from __future__ import annotations
 
@@ -39,169 +45,41 @@ import os
 import signal
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping, Optional, Sequence
+from typing import Any, Mapping, Optional, Sequence
 
 import torch
 from torch import Tensor, nn
 
-from ..config import ConfigError, differences, save_json, to_dict
+from ..config import differences, save_json, to_dict
 from ..files import check_output_dir
-from .checkpointing import (
-    HEAD_FILE,
-    checkpoint_name,
-    code_version,
-    latest_checkpoint,
-    load_training_state,
-    save_checkpoint,
-)
-from .config import (
-    DatasetConfig,
-    TrainConfig,
-    dump_train_toml,
-    load_train_config,
-    check_data_keys,
-    parse_data_roots,
-    parse_overrides,
-    resolve_root,
-)
-from .feature_pool import PoolCollate, PoolDataset, ensure_pool
-from .features import FeatureCollate, layout, make_feature_fn, worker_init
+from .checkpointing import HEAD_FILE, checkpoint_name, code_version, latest_checkpoint, load_training_state, save_checkpoint
+from .config import TrainConfig, check_data_keys, dump_train_toml, load_train_config, parse_data_roots, parse_overrides
+from .datasets import DataSetup, build_pair_sampler
+from .distributed import DistEnv, all_reduce_sum, barrier, dist_env, init_process_group, training_device
+from .features import FeatureCollate, layout, make_feature_fn
+from .loaders import LoaderFactory, pool_key, pool_loader
 from .loss import iou_stationarity
-from .distributed import DistEnv, all_reduce_sum, dist_env, init_process_group, training_device
+# re-exported under the names the tests and benchmarks import from here
+from .model_setup import build_training_backbone as _build_backbone
+from .model_setup import build_training_network as _build_network
+from .model_setup import load_initial_head as _load_initial_head
+from .model_setup import loss_function
+from .model_setup import reference_proposals as _effective_reference_proposals
 from .processing import PairDataset, PairProcessor
 from .run_log import CsvLog, tensorboard_writer
-from .sampler import TRAIN_STREAM, VALIDATION_STREAM, PairSampler, RankBatchSampler, split_holdout
+from .sampler import TRAIN_STREAM, VALIDATION_STREAM, RankBatchSampler
+from .stopping import KILL_ENV, FaultInjection, StopRequest, TrainingInterrupted
 
-__all__ = ["run_training", "train", "TrainResult", "TrainingInterrupted", "build_pair_sampler", "FeatureCollate"]
+# KILL_ENV, FeatureCollate and build_pair_sampler are re-exported: tests and benchmarks use them from here
+__all__ = ["run_training", "train", "TrainResult", "TrainingInterrupted", "build_pair_sampler", "FeatureCollate", "KILL_ENV"]
 
 log = logging.getLogger("comet_tracker.train")
-
-# Fault injection for resume tests: "N" kills the process (SIGKILL, no cleanup) right after step N
-# (and its checkpoint, if any); "N:checkpoint" kills it inside the checkpoint write of step N, after
-# the files are written and before the folder is renamed; "N:term" sends it SIGTERM after step N.
-KILL_ENV = "COMET_TRAIN_KILL_AT"
-
-
-class TrainingInterrupted(Exception):
-    """SIGTERM / SIGINT stopped the run after a complete step, which was checkpointed first."""
-
-    def __init__(self, signum: int, step: int, checkpoint: Path) -> None:
-        self.signum, self.step, self.checkpoint = signum, step, checkpoint
-        name = signal.Signals(signum).name
-        super().__init__(f"stopped by {name} after step {step}; checkpoint {checkpoint}; rerun with --resume to continue")
-
-
-class _StopRequest:
-    """Turns SIGTERM / SIGINT into a request to stop at the next step boundary (a second Ctrl-C stops at once)."""
-
-    SIGNALS = (signal.SIGTERM, signal.SIGINT)
-
-    def __init__(self) -> None:
-        self.signum: Optional[int] = None
-        self._previous: dict[int, Any] = {}
-
-    def _handle(self, signum: int, _frame: Any) -> None:
-        if self.signum is not None and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        self.signum = signum
-        log.warning("received %s: finishing this step, writing a checkpoint, then stopping", signal.Signals(signum).name)
-        # A signal to the whole process group stops the DataLoader workers too, and torch's SIGCHLD
-        # handler would then raise "worker killed" at any point of this step or of its checkpoint.
-        # The run is stopping anyway: a dead worker is noticed where a batch is waited for.
-        sigchld = getattr(signal, "SIGCHLD", None)
-        if sigchld is not None and sigchld not in self._previous:
-            self._previous[sigchld] = signal.signal(sigchld, signal.SIG_DFL)
-
-    def __enter__(self) -> "_StopRequest":
-        import threading
-
-        if threading.current_thread() is threading.main_thread():  # signal handlers live there only
-            for sig in self.SIGNALS:
-                self._previous[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
-
 
 # Config sections that may change when a run is resumed: they change how, not what, is computed
 # (bitwise equality with an uninterrupted run also needs the same thread count and runtime.channels_last).
 _RESUMABLE_CHANGES = ("runtime", "logging", "checkpoint", "schedule.epochs", "feature_pool.path")
-
-
-# --------------------------------------------------------------------------------------------------
-# data
-# --------------------------------------------------------------------------------------------------
-def _load_sequences(ds: DatasetConfig, roots: Mapping[str, Path]):
-    from ..data import load_dataset
-
-    root = resolve_root(ds, roots)
-    try:
-        seqs = load_dataset(ds.name, root, split=ds.split, sequences=list(ds.sequences) or None, **ds.options)
-    except TypeError as exc:  # an option the reader does not take
-        raise ValueError(f"dataset {ds.data_key!r}: bad options {sorted(ds.options)}: {exc}") from None
-    if not seqs:
-        raise ValueError(f"dataset {ds.data_key!r} (root {root}, split {ds.split!r}): no sequences")
-    for s in seqs:
-        if not s.dataset:
-            s.dataset = ds.name
-    return root, seqs
-
-
-def _label(ds: DatasetConfig) -> str:
-    """How messages name a dataset entry: ``got10k/val`` tells the two GOT-10k entries apart."""
-    return f"{ds.data_key}/{ds.split}" if ds.split else ds.data_key
-
-
-@dataclass
-class DataSetup:
-    """The resolved training and validation data of a run."""
-
-    train: PairSampler
-    validation: Optional[PairSampler]
-    description: dict[str, Any]
-    roots: dict[str, Optional[str]] = field(default_factory=dict)
-
-
-def build_pair_sampler(cfg: TrainConfig, roots: Mapping[str, Path]) -> DataSetup:
-    """Read every dataset of ``cfg`` and build the training (and validation) pair samplers."""
-    if not cfg.data.datasets:
-        raise ConfigError("data.datasets: at least one training dataset is required ([[data.datasets]] name = ...)")
-    train_sets, train_names, train_w = [], [], []
-    val_sets, val_names, val_w = [], [], []
-    resolved: dict[str, Optional[str]] = {}
-    desc_train, desc_val = [], []
-    for ds in cfg.data.datasets:
-        root, seqs = _load_sequences(ds, roots)
-        resolved[ds.data_key] = str(root) if root is not None else None
-        keep, held = split_holdout(seqs, cfg.validation.holdout_fraction, salt=ds.data_key)
-        train_sets.append(keep)
-        train_names.append(_label(ds))
-        train_w.append(ds.weight)
-        desc_train.append({"name": ds.name, "key": ds.data_key, "split": ds.split, "root": resolved[ds.data_key], "weight": ds.weight})
-        if held:
-            val_sets.append(held)
-            val_names.append(f"{_label(ds)}:holdout")
-            val_w.append(ds.weight)
-            desc_val.append({"name": ds.name, "key": ds.data_key, "holdout": [s.name for s in held]})
-    for ds in cfg.validation.datasets:
-        root, seqs = _load_sequences(ds, roots)
-        resolved[ds.data_key] = str(root) if root is not None else None
-        val_sets.append(seqs)
-        val_names.append(_label(ds))
-        val_w.append(ds.weight)
-        desc_val.append({"name": ds.name, "key": ds.data_key, "split": ds.split, "root": resolved[ds.data_key], "weight": ds.weight})
-    train = PairSampler(train_sets, train_names, train_w, cfg.data)
-    val = PairSampler(val_sets, val_names, val_w, cfg.data) if val_sets else None
-    for d, stats in zip(desc_train, train.describe()):
-        d.update(stats)
-    if val is not None:
-        for d, stats in zip(desc_val, val.describe()):
-            d.update(stats)
-    return DataSetup(train, val, {"train": desc_train, "validation": desc_val}, resolved)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -218,6 +96,7 @@ class TrainResult:
 
 
 def _state_digest(tensors: Mapping[str, Tensor]) -> str:
+    """sha256 of the tensors' bytes in name order: equal on every rank when the ranks hold equal weights."""
     h = hashlib.sha256()
     for name, t in sorted(tensors.items()):
         h.update(name.encode())
@@ -228,98 +107,6 @@ def _state_digest(tensors: Mapping[str, Tensor]) -> str:
 def _resumable(path: str) -> bool:
     """Config paths a resumed run may change (dataset roots, and the sections in ``_RESUMABLE_CHANGES``)."""
     return path.rsplit(".", 1)[-1] == "root" or any(path == p or path.startswith(p + ".") for p in _RESUMABLE_CHANGES)
-
-
-def _kill_point() -> tuple[int, str]:
-    spec = os.environ.get(KILL_ENV, "").strip()
-    if not spec:
-        return -1, ""
-    step, _, where = spec.partition(":")
-    if where not in ("", "checkpoint", "term"):
-        raise ValueError(f"{KILL_ENV}: expected N, N:checkpoint or N:term, got {spec!r}")
-    return int(step), where
-
-
-def _kill_now() -> None:  # pragma: no cover - the process ends here
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os.kill(os.getpid(), signal.SIGKILL)
-
-
-def _effective_reference_proposals(cfg: TrainConfig) -> int:
-    from ..models.comet_net import VARIANTS
-
-    if cfg.model.variant not in VARIANTS:
-        raise ConfigError(f"model.variant: unknown {cfg.model.variant!r}; expected one of {', '.join(VARIANTS)}")
-    n = cfg.processing.num_reference_proposals if VARIANTS[cfg.model.variant].reference_proposals else 0
-    explicit = cfg.model.network.get("num_reference_proposals")
-    if explicit is not None and explicit != n:
-        raise ConfigError(
-            f"model.network.num_reference_proposals = {explicit} contradicts processing.num_reference_proposals "
-            f"= {cfg.processing.num_reference_proposals} for variant {cfg.model.variant!r}; set only the latter"
-        )
-    return n
-
-
-R50_WEIGHTS_ENV = "COMET_R50_BACKBONE"  # the same variable load_tracker reads
-
-
-def _build_backbone(cfg: TrainConfig, device: torch.device) -> nn.Module:
-    """The frozen backbone; ResNet-50's ImageNet weights may also come from ``COMET_R50_BACKBONE``."""
-    from ..models.backbones import build_backbone
-
-    w = cfg.model.backbone_weights
-    weights: Optional[str] = None if w.lower() == "none" else w
-    if cfg.model.backbone == "resnet50" and w == "bundled":
-        if not os.environ.get(R50_WEIGHTS_ENV):
-            raise FileNotFoundError(
-                "model.backbone_weights: resnet50 has no bundled weights; pass an ImageNet ResNet-50 state dict "
-                "in torchvision's layout with --set model.backbone_weights=PATH (e.g. resnet50-0676ba61.pth) "
-                f"or set {R50_WEIGHTS_ENV}=PATH"
-            )
-        weights = os.environ[R50_WEIGHTS_ENV]
-    return build_backbone(cfg.model.backbone, weights=weights).to(device)
-
-
-def _build_network(cfg: TrainConfig, n_ref: int):
-    from ..models.comet_net import build_network
-
-    overrides = {k: v for k, v in cfg.model.network.items() if k != "num_reference_proposals"}
-    torch.manual_seed(cfg.seed)  # identical initial weights on every rank and in every rerun
-    try:
-        return build_network(cfg.model.variant, cfg.model.backbone, num_reference_proposals=n_ref, **overrides)
-    except ConfigError as exc:
-        raise ConfigError(f"model.network: {exc}") from None
-
-
-def _load_initial_head(net: nn.Module, source: str) -> None:
-    """Copy the weights of ``source`` (``model.init_head``: zoo name, ``.safetensors`` or checkpoint folder) into ``net``."""
-    from ..models import zoo
-    from ..models.checkpoint import load_head
-
-    path, sha = Path(source).expanduser(), None
-    if path.is_dir():
-        path = path / HEAD_FILE
-    elif not path.exists() and source in zoo.list_models():
-        resolved = zoo.resolve(source)
-        path, sha = resolved.head_path, resolved.head_sha256
-    src, _ = load_head(path, expected_sha256=sha)
-    diff = differences(to_dict(net.config), to_dict(src.config))
-    if diff:
-        raise ValueError(f"model.init_head {source}: its network differs from this config's in {', '.join(diff)}")
-    net.load_state_dict(src.state_dict())
-    log.info("head initialised from %s", path)
-
-
-def _loss_fn(cfg: TrainConfig):
-    from .loss import comet_loss
-
-    lam = cfg.loss.lambda_cle
-
-    def fn(iou: Tensor, cle: Optional[Tensor], iou_t: Tensor, cle_t: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
-        return comet_loss(iou, cle, iou_t, cle_t, lambda_cle=lam)
-
-    return fn
 
 
 class _Run:
@@ -345,7 +132,7 @@ class _Run:
         self.channels_last = cl == "on" or (cl == "auto" and self.device.type == "cpu")
         if self.channels_last:
             net = net.to(memory_format=torch.channels_last)
-        self.data = build_pair_sampler(cfg, roots)
+        self.data: DataSetup = build_pair_sampler(cfg, roots)
         if self.env.distributed and cfg.runtime.sync_batchnorm and self.device.type == "cuda":
             net = nn.SyncBatchNorm.convert_sync_batchnorm(net)
         self.net = net
@@ -358,7 +145,7 @@ class _Run:
         o = cfg.optimizer
         self.optimizer = torch.optim.Adam(net.parameters(), lr=o.lr, betas=o.betas, weight_decay=o.weight_decay)
         self.scheduler = torch.optim.lr_scheduler.StepLR(self.optimizer, step_size=o.lr_decay_epochs, gamma=o.lr_decay)
-        self.loss = _loss_fn(cfg)
+        self.loss = loss_function(cfg)
         self.iterations = cfg.schedule.iterations_per_epoch
         self.step = 0
         self.skipped_frames = 0
@@ -366,8 +153,8 @@ class _Run:
         self.last_train: dict[str, float] = {}
         self.last_val: dict[str, float] = {}
         self._val_pairs = 0
-        self.kill_step, self.kill_mode = _kill_point()
-        self.stop = _StopRequest()
+        self.faults = FaultInjection.from_env()
+        self.stop = StopRequest()
         if self.resume_from is not None:
             self._load(self.resume_from)
         self.start_step = self.step
@@ -443,37 +230,13 @@ class _Run:
         else:
             collate = FeatureCollate(None)
             self.main_features = make_feature_fn(self.backbone, rt.backbone_runtime, torch.get_num_threads(), size)
-
-        if rt.num_workers > 0:
-            # OpenCV's thread pool does not survive fork: a worker that inherits a live pool hangs in
-            # its first cv2 call. Shrinking it to one thread here tears the pool down before forking.
-            import cv2
-
-            cv2.setNumThreads(1)
-
-        def loader(dataset: Any, batches: Any, persistent: bool = True, collate: Any = collate) -> torch.utils.data.DataLoader:
-            kwargs: dict[str, Any] = {}
-            if rt.num_workers > 0:
-                kwargs.update(
-                    num_workers=rt.num_workers,
-                    persistent_workers=persistent,
-                    prefetch_factor=rt.prefetch_factor,
-                    worker_init_fn=worker_init,
-                )
-                if "fork" in torch.multiprocessing.get_all_start_methods():
-                    kwargs["multiprocessing_context"] = "fork"
-            gen = torch.Generator()
-            gen.manual_seed(cfg.seed * 1000 + env.rank)
-            return torch.utils.data.DataLoader(
-                dataset, batch_sampler=batches, collate_fn=collate, pin_memory=self.device.type == "cuda",
-                generator=gen, **kwargs,
-            )  # fmt: skip
+        loader = LoaderFactory(rt, cfg.seed * 1000 + env.rank, self.device.type == "cuda", collate)
 
         train_proc = PairProcessor(cfg.processing, num_reference_proposals=self.n_ref)
         train_ds = PairDataset(self.data.train, train_proc, cfg.seed, TRAIN_STREAM, cfg.data.max_decode_retries)
         self.train_batches = RankBatchSampler(cfg.schedule.batch_size, self.iterations, env.rank, env.world_size)
         pool = cfg.feature_pool.pairs > 0
-        self.train_loader = self._pool_loader("train", train_ds, loader) if pool else loader(train_ds, self.train_batches)
+        self.train_loader = self._pool_loader("train", train_ds, self.train_batches, loader) if pool else loader(train_ds, self.train_batches)
         self.val_loader = None
         if self.data.validation is not None and cfg.validation.samples > 0:
             vb = cfg.validation.batch_size
@@ -483,43 +246,17 @@ class _Run:
             val_ds = PairDataset(self.data.validation, val_proc, cfg.seed, VALIDATION_STREAM, cfg.data.max_decode_retries, fixed_epoch=0)
             self.val_batches = RankBatchSampler(vb, max(1, cfg.validation.samples // vb), env.rank, env.world_size)
             if pool and cfg.feature_pool.validation:
-                self.val_loader = self._pool_loader("validation", val_ds, loader)
+                self.val_loader = self._pool_loader("validation", val_ds, self.val_batches, loader)
             else:
                 self.val_loader = loader(val_ds, self.val_batches)
 
-    def _pool_key(self, kind: str) -> dict[str, Any]:
-        """What the rows of a feature pool depend on: a pool built from anything else is refused."""
-        cfg = self.cfg
-        resolved = self._resolved_config()
-        key = {"kind": kind, "seed": cfg.seed, "backbone": cfg.model.backbone, "reference_boxes": 1 + self.n_ref,
-               "processing": to_dict(cfg.processing), "data": to_dict(resolved.data)}  # fmt: skip
-        if kind == "validation":
-            key["validation"] = to_dict(resolved.validation.datasets)
-        return json.loads(json.dumps(key))
-
-    def _pool_loader(self, kind: str, dataset: PairDataset, loader: Callable[..., Any]) -> torch.utils.data.DataLoader:
+    def _pool_loader(self, kind: str, dataset: PairDataset, batches: RankBatchSampler, loader: LoaderFactory) -> torch.utils.data.DataLoader:
         """Build (or reuse) the ``kind`` feature pool from ``dataset``'s samples, and a loader over it."""
-        cfg, fp = self.cfg, self.cfg.feature_pool
-        train = kind == "train"
-        rows = fp.pairs if train else self.val_batches.iterations * self.val_batches.global_batch_size
-        folder = (Path(fp.path).expanduser() if fp.path else self.out / "feature_pool") / kind
-        if self.env.is_main:
-            folder.parent.mkdir(parents=True, exist_ok=True)
-        batch = cfg.schedule.batch_size if train else cfg.validation.batch_size
-
-        def build_loader(batches: list[list[tuple[int, int]]]) -> Any:
-            if self.main_features is None:
-                return loader(dataset, batches, persistent=False)
-            return ({**b, **dict(zip(("ref_feats", "test_feats"), self._features(b)))} for b in loader(dataset, batches, persistent=False))
-
-        pool = ensure_pool(folder, self._pool_key(kind), rows, fp.dtype, batch, build_loader, self.env, label=f"feature pool ({kind})")
-        if self.env.is_main:
-            log.info("feature pool (%s): %d rows, %.2f GB, built in %.0f s", kind, pool.rows, pool.nbytes() / 1e9, pool.manifest["build_seconds"])
-        spe = cfg.schedule.samples_per_epoch if train else 0
-        proc = cfg.processing if train and fp.resample_proposals else None
-        # Workers read the rows and redraw the proposals (about 20 ms a pair) while the head trains.
-        return loader(PoolDataset(folder, cfg.seed, spe, proc, self.n_ref), self.train_batches if train else self.val_batches,
-                      collate=PoolCollate(self.channels_last))  # fmt: skip
+        return pool_loader(
+            kind, dataset, batches, cfg=self.cfg, key=pool_key(kind, self.cfg, self._resolved_config(), self.n_ref),
+            output=self.out, env=self.env, loader=loader, features=None if self.main_features is None else self._features,
+            n_ref=self.n_ref, channels_last=self.channels_last,
+        )  # fmt: skip
 
     # ------------------------------------------------------------------ checkpoints
     def _state(self, epoch_end: bool) -> dict[str, Any]:
@@ -567,19 +304,15 @@ class _Run:
     def _checkpoint(self, epoch_end: bool) -> None:
         self.checkpointed_step = self.step
         self._sync_buffers()
-        kill_here = self.kill_mode == "checkpoint" and self.step == self.kill_step
         if self.env.is_main:
             every = self.iterations
             keep = (lambda s: s % every == 0) if self.cfg.checkpoint.keep_epochs else None
             save_checkpoint(
                 self.out, self.step, self.net, self._card(), self._state(epoch_end),
                 keep_last=self.cfg.checkpoint.keep_last, keep=keep,
-                before_rename=(lambda _tmp: _kill_now()) if kill_here else None,
+                before_rename=self.faults.in_checkpoint(self.step),
             )  # fmt: skip
-        if self.env.distributed:
-            import torch.distributed as dist
-
-            dist.barrier()
+        barrier(self.env)
 
     def _load(self, folder: Path) -> None:
         from ..models.checkpoint import load_head
@@ -697,11 +430,7 @@ class _Run:
 
     def _faults_and_stop(self, checkpointed: bool, bar: Any) -> None:
         """Injected faults (tests), then a requested stop: checkpoint this step and raise."""
-        if self.step == self.kill_step:
-            if self.kill_mode == "":
-                _kill_now()
-            elif self.kill_mode == "term":
-                os.kill(os.getpid(), signal.SIGTERM)
+        self.faults.after_step(self.step)
         if self._stop_requested():
             if not checkpointed:
                 self._checkpoint(epoch_end=False)
@@ -875,10 +604,7 @@ class _Run:
             if self.tb is not None:
                 self.tb.close()
             log.info("finished: %d steps, head written to %s", self.step, head)
-        if self.env.distributed:
-            import torch.distributed as dist
-
-            dist.barrier()
+        barrier(self.env)
         return TrainResult(self.out, head, self.step, metrics)
 
     def close(self) -> None:
