@@ -114,6 +114,75 @@ def _scores(name: str, pred: np.ndarray, seq: Any, times: np.ndarray) -> tuple[d
     return {"tracker": name, "dataset": "demo", "overall": block, "sequences": {seq.name: dict(block)}}, curves
 
 
+def _track_clip(tracker: Any, images: list[np.ndarray], init: np.ndarray) -> dict[str, Any]:
+    """Run ``tracker`` over the clip from ``init``: per frame its box, score, state and seconds (row 0:
+    the initialisation, timed on its own as the ``track`` command does)."""
+    n = len(images)
+    boxes = np.empty((n, 4))
+    scores = np.zeros(n)
+    states = ["init"] * n
+    times = np.zeros(n)
+    t0 = time.perf_counter()
+    tracker.initialize(images[0], init.copy())
+    times[0] = time.perf_counter() - t0
+    boxes[0], scores[0] = init, 1.0
+    for i in range(1, n):
+        t0 = time.perf_counter()
+        res = tracker.track(images[i])
+        times[i] = time.perf_counter() - t0
+        boxes[i] = np.asarray(res.box, dtype=np.float64)
+        scores[i] = float(res.score) if np.isfinite(res.score) else 0.0
+        states[i] = str(res.state)
+    return {"boxes": boxes, "scores": scores, "states": states, "times": times}
+
+
+def _write_boxes(out: Path, comet: dict[str, Any], csrt: dict[str, Any], seq: Any) -> None:
+    """``boxes.txt`` (COMET, the ``track`` command's format), ``csrt_boxes.txt`` and ``groundtruth.txt``."""
+    from .eval.results import atomic_write_text, format_boxes
+    from .track.app import format_row
+
+    rows = [format_row(b, s, st) for b, s, st in zip(comet["boxes"], comet["scores"], comet["states"])]
+    atomic_write_text(out / "boxes.txt", "\n".join(rows) + "\n")
+    atomic_write_text(out / "csrt_boxes.txt", format_boxes(csrt["boxes"]))
+    atomic_write_text(out / "groundtruth.txt", format_boxes(seq.boxes))
+
+
+def _write_metrics(out: Path, results: dict[str, dict[str, Any]], seq: Any, seed: int) -> dict[str, Any]:
+    """``metrics.json`` and both trackers' ``success.png`` / ``precision.png``; returns the metrics."""
+    from .eval.plots import plot_precision, plot_success
+    from .eval.results import atomic_write_text
+
+    n = len(seq)
+    metrics: dict[str, Any] = {"dataset": "demo", "sequence": seq.name, "seed": seed, "frames": n, "trackers": {}}
+    curves = {}
+    for name, r in results.items():
+        block, c = _scores(name, r["boxes"], seq, r["times"])
+        metrics["trackers"][name] = block
+        curves[name] = c
+    atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
+    plot_success(curves, out / "success.png", "demo clip")
+    plot_precision(curves, out / "precision.png", "demo clip")
+    return metrics
+
+
+def _write_video(out: Path, images: list[np.ndarray], comet: dict[str, Any], csrt: dict[str, Any], seq: Any) -> None:
+    """``comet.mp4`` (every frame annotated) and ``preview.jpg`` (the middle frame, with a zoomed inset)."""
+    from .data.video import VideoWriter
+
+    def annotated(i: int) -> np.ndarray:
+        return _annotate(images[i], i, comet["boxes"][i], comet["scores"][i], comet["states"][i],
+                         csrt["boxes"][i], seq.boxes[i])
+
+    with VideoWriter(out / "comet.mp4", 30.0, DEMO_SIZE) as writer:
+        for i in range(len(images)):
+            writer.write(annotated(i))
+    k = len(images) // 2
+    shown = [(seq.boxes[k], _GT_COLOUR), (csrt["boxes"][k], _CSRT_COLOUR),
+             (comet["boxes"][k], _COMET_COLOURS.get(comet["states"][k], (255, 255, 255)))]
+    preview = _with_inset(annotated(k), images[k], shown, seq.boxes[k])
+    cv2.imwrite(str(out / "preview.jpg"), cv2.cvtColor(preview, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 88])
+
+
 def run_demo(output: str | Path = "demo", frames: Optional[int] = None, seed: Optional[int] = None, device: str = "cpu",
              model: str = "comet-lite0", quiet: bool = False, labels: Optional[dict[str, str]] = None) -> dict[str, Any]:
     """Generate the clip, track it with ``model`` and CSRT, write the outputs; returns metrics.json's content.
@@ -121,11 +190,7 @@ def run_demo(output: str | Path = "demo", frames: Optional[int] = None, seed: Op
     ``labels`` names ``frames`` in messages (the CLI: ``--frames``).
     """
     from . import load_tracker
-    from .data.video import VideoWriter
     from .eval.peers import create_peer
-    from .eval.plots import plot_precision, plot_success
-    from .eval.results import atomic_write_text, format_boxes
-    from .track.app import format_row
 
     seed = DEMO_SEED if seed is None else int(seed)
     out = Path(output)
@@ -144,52 +209,12 @@ def run_demo(output: str | Path = "demo", frames: Optional[int] = None, seed: Op
     trackers = {model: load_tracker(model, device=device), "csrt": create_peer("csrt")}
     results: dict[str, dict[str, Any]] = {}
     for name, tracker in trackers.items():
-        boxes = np.empty((n, 4))
-        scores = np.zeros(n)
-        states = ["init"] * n
-        times = np.zeros(n)
-        t0 = time.perf_counter()
-        tracker.initialize(images[0], init.copy())
-        times[0] = time.perf_counter() - t0
-        boxes[0], scores[0] = init, 1.0
-        for i in range(1, n):
-            t0 = time.perf_counter()
-            res = tracker.track(images[i])
-            times[i] = time.perf_counter() - t0
-            boxes[i] = np.asarray(res.box, dtype=np.float64)
-            scores[i] = float(res.score) if np.isfinite(res.score) else 0.0
-            states[i] = str(res.state)
-        results[name] = {"boxes": boxes, "scores": scores, "states": states, "times": times}
-        say(f"demo: {name}: {n - 1} frames in {times[1:].sum():.1f} s")
+        results[name] = _track_clip(tracker, images, init)
+        say(f"demo: {name}: {n - 1} frames in {results[name]['times'][1:].sum():.1f} s")
 
-    comet = results[model]
-    rows = [format_row(b, s, st) for b, s, st in zip(comet["boxes"], comet["scores"], comet["states"])]
-    atomic_write_text(out / "boxes.txt", "\n".join(rows) + "\n")
-    atomic_write_text(out / "csrt_boxes.txt", format_boxes(results["csrt"]["boxes"]))
-    atomic_write_text(out / "groundtruth.txt", format_boxes(seq.boxes))
-
-    metrics: dict[str, Any] = {"dataset": "demo", "sequence": seq.name, "seed": seed, "frames": n, "trackers": {}}
-    curves = {}
-    for name, r in results.items():
-        block, c = _scores(name, r["boxes"], seq, r["times"])
-        metrics["trackers"][name] = block
-        curves[name] = c
-    atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
-    plot_success(curves, out / "success.png", "demo clip")
-    plot_precision(curves, out / "precision.png", "demo clip")
-
-    with VideoWriter(out / "comet.mp4", 30.0, DEMO_SIZE) as writer:
-        for i in range(n):
-            frame = _annotate(images[i], i, comet["boxes"][i], comet["scores"][i], comet["states"][i],
-                              results["csrt"]["boxes"][i], seq.boxes[i])
-            writer.write(frame)
-    k = n // 2
-    annotated = _annotate(images[k], k, comet["boxes"][k], comet["scores"][k], comet["states"][k],
-                          results["csrt"]["boxes"][k], seq.boxes[k])
-    shown = [(seq.boxes[k], _GT_COLOUR), (results["csrt"]["boxes"][k], _CSRT_COLOUR),
-             (comet["boxes"][k], _COMET_COLOURS.get(comet["states"][k], (255, 255, 255)))]
-    preview = _with_inset(annotated, images[k], shown, seq.boxes[k])
-    cv2.imwrite(str(out / "preview.jpg"), cv2.cvtColor(preview, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 88])
+    _write_boxes(out, results[model], results["csrt"], seq)
+    metrics = _write_metrics(out, results, seq, seed)
+    _write_video(out, images, results[model], results["csrt"], seq)
 
     say("")
     say(f"{'tracker':<14} {'AUC':>6} {'P@20':>6} {'S@0.5':>6} {'FPS':>6}")

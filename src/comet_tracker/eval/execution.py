@@ -316,30 +316,32 @@ def _send_quietly(conn: Any, message: Any) -> None:
         pass
 
 
-def _run_parallel(pending: list[Task], factory: Callable[[], Any], seeded: bool, workers: int,
-                  threads: Optional[int], report: Callable[[Outcome], None]) -> list[Outcome]:
-    """Run ``pending`` in spawned worker processes, one task at a time per worker.
+class _WorkerPool:
+    """The worker processes of :func:`_run_parallel` and the bookkeeping of which task each one holds.
 
-    Each worker has its own pipe and is handed its next task only when it reports the last one, so
-    the parent always knows which task a worker holds: if the process dies (native crash, OOM kill),
-    exactly that task is recorded as failed and a replacement worker takes the remaining ones.
+    ``live`` maps the parent end of each worker's pipe to ``[process, index of the task it holds or
+    None]``; ``todo`` holds the indices not handed out yet, last first (``pop()`` keeps the order);
+    ``done`` the outcome of every finished task, reported once through ``report``.
     """
-    from multiprocessing.connection import wait
 
-    ctx = mp.get_context("spawn")
-    todo = list(range(len(pending)))
-    todo.reverse()  # pop() from the end keeps the original order
-    done: dict[int, Outcome] = {}
-    live: dict[Any, list] = {}  # parent end of the pipe -> [process, task index or None]
+    def __init__(self, pending: list[Task], factory: Callable[[], Any], seeded: bool, threads: Optional[int],
+                 report: Callable[[Outcome], None]) -> None:
+        self.ctx = mp.get_context("spawn")
+        self.pending, self.factory, self.seeded, self.threads, self.report = pending, factory, seeded, threads, report
+        self.todo = list(range(len(pending)))
+        self.todo.reverse()  # pop() from the end keeps the original order
+        self.done: dict[int, Outcome] = {}
+        self.live: dict[Any, list] = {}  # parent end of the pipe -> [process, task index or None]
 
-    def spawn() -> None:
-        parent, child = ctx.Pipe(duplex=True)
-        p = ctx.Process(target=_worker_main, args=(factory, seeded, threads, child), daemon=True)
+    def spawn(self) -> None:
+        """Start one worker (BLAS/OpenMP pools sized to ``threads``) and hand it its first task."""
+        parent, child = self.ctx.Pipe(duplex=True)
+        p = self.ctx.Process(target=_worker_main, args=(self.factory, self.seeded, self.threads, child), daemon=True)
         saved = {k: os.environ.get(k) for k in _THREAD_ENV}
         try:
             # BLAS/OpenMP pools are sized when the child imports NumPy/torch: set them before it starts.
             for k in _THREAD_ENV:
-                os.environ[k] = str(threads or 1)
+                os.environ[k] = str(self.threads or 1)
             p.start()
         finally:
             for k, v in saved.items():
@@ -348,68 +350,94 @@ def _run_parallel(pending: list[Task], factory: Callable[[], Any], seeded: bool,
                 else:
                     os.environ[k] = v
         child.close()
-        live[parent] = [p, None]
-        feed(parent)
+        self.live[parent] = [p, None]
+        self.feed(parent)
 
-    def feed(conn: Any) -> None:
-        entry = live[conn]
-        if todo:
-            idx = todo.pop()
+    def feed(self, conn: Any) -> None:
+        """Hand the worker on ``conn`` the next task, or ``None`` (stop) when there is none left."""
+        entry = self.live[conn]
+        if self.todo:
+            idx = self.todo.pop()
             entry[1] = idx
-            _send_quietly(conn, (idx, pending[idx]))
+            _send_quietly(conn, (idx, self.pending[idx]))
         else:
             entry[1] = None
             _send_quietly(conn, None)
 
-    def finish(idx: int, outcome: Outcome) -> None:
-        if idx not in done:
-            done[idx] = outcome
-            report(outcome)
+    def finish(self, idx: int, outcome: Outcome) -> None:
+        """Record task ``idx``'s outcome and report it, the first time only."""
+        if idx not in self.done:
+            self.done[idx] = outcome
+            self.report(outcome)
 
-    def receive(conn: Any) -> bool:
+    def receive(self, conn: Any) -> bool:
+        """Take one outcome from ``conn``; False when the pipe is closed (the worker is gone)."""
         try:
             idx, outcome = conn.recv()
         except (EOFError, OSError):
             return False
-        live[conn][1] = None
-        finish(idx, outcome)
+        self.live[conn][1] = None
+        self.finish(idx, outcome)
         return True
 
-    try:
-        for _ in range(min(workers, len(pending))):
-            spawn()
-        while len(done) < len(pending) and live:
-            sentinels = {entry[0].sentinel: conn for conn, entry in live.items()}
-            ready = wait(list(live) + list(sentinels), timeout=5.0)
-            for r in ready:
-                if r in live and receive(r):
-                    feed(r)
-            for r in ready:
-                conn = sentinels.get(r)
-                if conn is None or conn not in live:
-                    continue
-                proc, idx = live[conn]
-                while conn.poll() and receive(conn):  # results it sent before exiting
-                    idx = None
-                proc.join()
-                if idx is not None and idx not in done:
-                    finish(idx, _failed(pending[idx], f"worker process died (exit code {proc.exitcode})"))
-                conn.close()
-                del live[conn]
-                if todo:
-                    spawn()
-        for idx, t in enumerate(pending):  # unreachable unless workers cannot start at all
-            if idx not in done:
-                finish(idx, _failed(t, "not run: no worker process could run it"))
-    finally:
-        for conn, (proc, _) in list(live.items()):
+    def bury(self, conn: Any) -> None:
+        """A worker exited: keep the outcomes it sent first, fail the task it still held, replace it."""
+        proc, idx = self.live[conn]
+        while conn.poll() and self.receive(conn):  # results it sent before exiting
+            idx = None
+        proc.join()
+        if idx is not None and idx not in self.done:
+            self.finish(idx, _failed(self.pending[idx], f"worker process died (exit code {proc.exitcode})"))
+        conn.close()
+        del self.live[conn]
+        if self.todo:
+            self.spawn()
+
+    def step(self) -> None:
+        """Wait (at most 5 s) for outcomes and exits; feed the workers that reported, bury those that exited."""
+        from multiprocessing.connection import wait
+
+        sentinels = {entry[0].sentinel: conn for conn, entry in self.live.items()}
+        ready = wait(list(self.live) + list(sentinels), timeout=5.0)
+        for r in ready:
+            if r in self.live and self.receive(r):
+                self.feed(r)
+        for r in ready:
+            conn = sentinels.get(r)
+            if conn is not None and conn in self.live:
+                self.bury(conn)
+
+    def close(self) -> None:
+        """Stop every live worker (terminated after 5 s) and close its pipe."""
+        for conn, (proc, _) in list(self.live.items()):
             _send_quietly(conn, None)
             proc.join(timeout=5)
             if proc.is_alive():
                 proc.terminate()
                 proc.join()
             conn.close()
-    return [done[i] for i in range(len(pending))]
+
+
+def _run_parallel(pending: list[Task], factory: Callable[[], Any], seeded: bool, workers: int,
+                  threads: Optional[int], report: Callable[[Outcome], None]) -> list[Outcome]:
+    """Run ``pending`` in spawned worker processes, one task at a time per worker.
+
+    Each worker has its own pipe and is handed its next task only when it reports the last one, so
+    the parent always knows which task a worker holds: if the process dies (native crash, OOM kill),
+    exactly that task is recorded as failed and a replacement worker takes the remaining ones.
+    """
+    pool = _WorkerPool(pending, factory, seeded, threads, report)
+    try:
+        for _ in range(min(workers, len(pending))):
+            pool.spawn()
+        while len(pool.done) < len(pending) and pool.live:
+            pool.step()
+        for idx, t in enumerate(pending):  # unreachable unless workers cannot start at all
+            if idx not in pool.done:
+                pool.finish(idx, _failed(t, "not run: no worker process could run it"))
+    finally:
+        pool.close()
+    return [pool.done[i] for i in range(len(pending))]
 
 
 def evaluate(

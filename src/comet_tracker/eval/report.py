@@ -36,18 +36,20 @@ Bad input: a result with too many rows is cut and one with too few is padded wit
 rows that fail every threshold, each with a ``ResultFileWarning``; a non-numeric cell is a
 ``ValueError`` naming the file and line; a missing result is a ``FileNotFoundError`` naming the files
 that were looked for.
+
+This module scores (:func:`score_tracker`, ``metrics.json``) and writes the report
+(:func:`build_report`, :func:`run_report`); the tables' contents are ``report_tables``, their cells
+``table_format``, the attribute and target-size breakdowns ``breakdowns`` (re-exported here).
 """
 from __future__ import annotations
 
-import csv
-import io
 import json
 import sys
 import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Optional, Sequence as Seq
+from typing import Any, Mapping, Optional, Sequence as Seq
 
 import numpy as np
 
@@ -58,10 +60,8 @@ from .metrics import (
     ABSENT_RULES,
     NORM_PRECISION_THRESHOLDS,
     PRECISION_THRESHOLDS,
-    SIZE_BINS,
     SUCCESS_THRESHOLDS,
     Curves,
-    SIZE_ERROR_KEYS,
     FrameErrors,
     SizeErrors,
     LOST_IOU,
@@ -72,12 +72,12 @@ from .metrics import (
     frames_per_second,
     mean_curves,
     mean_size_errors,
-    pooled_curves,
     size_errors,
-    target_size,
 )
+from .breakdowns import PAPER_ATTRIBUTES, attribute_curves, attribute_names, size_curves
 from .identity import check_identity, read_settings, sequence_digests
 from .plots import plot_all
+from .report_tables import report_tables, robustness_rows, robustness_table, size_table
 from .results import (
     ResultFileWarning,
     atomic_write_text,
@@ -105,12 +105,6 @@ __all__ = [
     "run_report",
     "load_sequences",
 ]
-
-# Column order of the COMET paper's Table 3 (UAVDT, precision) and Table 4 (VisDrone-2019, AUC).
-PAPER_ATTRIBUTES: dict[str, tuple[str, ...]] = {
-    "uavdt": ("BC", "CM", "OM", "SO", "IV", "OB", "SV", "LO", "LT"),
-    "visdrone": ("ARC", "BC", "CM", "FM", "FOC", "IV", "LR", "OV", "POC", "SOB", "SV", "VC"),
-}
 
 
 def _mean_ms(seconds: list[float]) -> Optional[float]:
@@ -374,260 +368,6 @@ def write_tracker_outputs(score: TrackerScore, folder: str | Path, plots: bool =
 
 
 # --------------------------------------------------------------------------------------------------
-# attributes and sizes
-# --------------------------------------------------------------------------------------------------
-def _flag(v: Any) -> Optional[bool]:
-    if isinstance(v, (bool, np.bool_)):
-        return bool(v)
-    return None
-
-
-def attribute_names(sequences: Seq[Sequence], dataset: str = "") -> list[str]:
-    """Boolean attribute flags present in ``sequences``, in the paper's column order where it has one."""
-    present = {k for s in sequences for k, v in s.attributes.items() if _flag(v) is not None}
-    key = dataset.lower().replace("-", "").replace("_", "")
-    order = next((cols for name, cols in PAPER_ATTRIBUTES.items() if key.startswith(name)), ())
-    first = [a for a in order if a in present]
-    return first + sorted(present - set(first))
-
-
-def attribute_curves(
-    score: TrackerScore, sequences: Seq[Sequence], attributes: Iterable[str]
-) -> dict[str, tuple[Optional[Curves], int]]:
-    """Per attribute: the mean curves over the sequences flagged with it, and how many there are."""
-    out: dict[str, tuple[Optional[Curves], int]] = {}
-    for a in attributes:
-        names = [s.name for s in sequences if _flag(s.attributes.get(a)) and s.name in score.sequences]
-        curves = [score.sequences[n].curves for n in names]
-        out[a] = (mean_curves(curves) if curves else None, len(names))
-    return out
-
-
-def size_curves(score: TrackerScore) -> dict[str, Optional[Curves]]:
-    """Frame-pooled curves per target-size slice (``metrics.SIZE_BINS``); None for an empty slice."""
-    out: dict[str, Optional[Curves]] = {}
-    errs: list[FrameErrors] = []
-    weights: list[float] = []
-    for s in score.sequences.values():
-        for e in s.errors:
-            errs.append(e)
-            weights.append(1.0 / s.runs)
-    sizes = [target_size(e.gt) for e in errs]
-    for label, lo, hi in SIZE_BINS:
-        masks = [np.nan_to_num(z, nan=-1.0) >= lo for z in sizes]
-        masks = [m & (np.nan_to_num(z, nan=np.inf) < hi) for m, z in zip(masks, sizes)]
-        out[label] = pooled_curves(errs, masks, weights)
-    return out
-
-
-# --------------------------------------------------------------------------------------------------
-# tables
-# --------------------------------------------------------------------------------------------------
-def _pct(v: Optional[float]) -> str:
-    return "-" if v is None or not np.isfinite(v) else f"{100.0 * v:.1f}"
-
-
-def _rank_marks(values: list[Optional[float]]) -> list[str]:
-    """'**' for the best and '*' for the second best of a column (ties share the mark)."""
-    finite = sorted({round(v, 9) for v in values if v is not None}, reverse=True)
-    marks = []
-    for v in values:
-        if v is None or len(finite) < 2:  # nothing to rank (one tracker, or all equal)
-            marks.append("")
-        elif round(v, 9) == finite[0]:
-            marks.append("**")
-        elif len(finite) > 1 and round(v, 9) == finite[1]:
-            marks.append("*")
-        else:
-            marks.append("")
-    return marks
-
-
-def _markdown(headers: list[str], rows: list[list[str]]) -> str:
-    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
-    return "\n".join(lines) + "\n"
-
-
-def _score_columns(columns: list[list[Optional[float]]]) -> list[list[str]]:
-    """Percent cells with best/second marks, column by column; returns rows."""
-    cells = []
-    for col in columns:
-        marks = _rank_marks(col)
-        cells.append([f"{m}{_pct(v)}{m}" if v is not None else "-" for v, m in zip(col, marks)])
-    return [list(r) for r in zip(*cells)] if cells else []
-
-
-def _log_factor(v: Optional[float]) -> str:
-    """A natural-log ratio and its factor, e.g. ``-0.693 (x0.50)``; ``-`` where there is none."""
-    if v is None or not np.isfinite(v):
-        return "-"
-    return f"{v:.3f} (x{np.exp(v):.2f})"
-
-
-_SIZE_HEADERS = ["Area err. median", "Area err. p90", "Area bias", "Aspect err. median"]
-_SIZE_COUNT_HEADERS = ["Size frames", "w/h <= 0", "No box"]
-_SIZE_COUNT_KEYS = ["size_frames", "size_invalid_frames", "size_missing_frames"]
-_SIZE_NOTE = (
-    "Natural-log ratios to the ground truth, with the factor `exp()` in brackets: area error = "
-    "`|log(pred area / GT area)|` per frame (median and 90th percentile), area bias = median signed log "
-    "area ratio (**negative: boxes too small**, shrinking onto part of the target; positive: too large), "
-    "aspect error = `|log((pred w/h) / (GT w/h))|` (median). Lower is better; the bias is best at 0. "
-    "Computed on the scored frames with a visible target and a predicted box with w, h > 0; predictions "
-    "with w or h <= 0 (`w/h <= 0`) and missing ones (`No box`) are left out and counted. Overall figures "
-    "are means over sequences (OTB) of the per-sequence figures; sequences without a usable frame are "
-    "skipped and counted.\n"
-)
-
-
-def _size_cells(e: SizeErrors) -> list[str]:
-    return [_log_factor(v) for v in e.values()] + [str(e.frames), str(e.invalid_frames), str(e.missing_frames)]
-
-
-def _size_table(scores: list[TrackerScore]) -> str:
-    """Markdown table of the overall box-size errors, one row per tracker."""
-    rows = []
-    for s in scores:
-        z = s.size
-        seqs = f"{z.items}" + (f" ({z.skipped} skipped: no usable frame)" if z.skipped else "")
-        rows.append([s.tracker, *_size_cells(z), seqs])
-    return _markdown(["Tracker", *_SIZE_HEADERS, *_SIZE_COUNT_HEADERS, "Sequences"], rows)
-
-
-def _csv(headers: list[str], rows: list[list[Any]]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(headers)
-    for r in rows:
-        w.writerow(["" if v is None else (f"{v:.6f}" if isinstance(v, float) else v) for v in r])
-    return buf.getvalue()
-
-
-def _tables(scores: list[TrackerScore], sequences: Seq[Sequence], dataset: str) -> dict[str, str]:
-    names = [s.tracker for s in scores]
-    files: dict[str, str] = {}
-    md: list[str] = [f"# Results on {dataset or 'the dataset'} ({len(sequences)} sequences)\n"]
-    conv = scores[0]
-    md.append(
-        "Precision at 20 px (centre error <= 20), normalised precision at 0.2, success rate at IoU > 0.5 "
-        "and AUC (mean success over 21 IoU thresholds), as % of frames; overall figures are means of "
-        f"per-sequence curves (OTB). Absent-target frames: `{conv.absent}`. Best **bold**, second *italic*.\n"
-    )
-
-    # overall
-    o_cols = [[s.overall.precision_score for s in scores], [s.overall.norm_precision_score for s in scores],
-              [s.overall.success_rate for s in scores], [s.overall.auc for s in scores]]
-    cells = _score_columns(o_cols)
-    rows = []
-    for s, c in zip(scores, cells):
-        fps = "-" if s.fps is None else f"{s.fps:.1f}"
-        rows.append([s.tracker, *c, fps, str(s.frames)])
-    md.append("## Overall\n")
-    md.append(_markdown(["Tracker", "P@20", "NP@0.2", "S@0.5", "AUC", "FPS", "Frames"], rows))
-    sizes = [s.size for s in scores]
-    files["overall.csv"] = _csv(
-        ["tracker", "precision", "norm_precision", "success_rate", "auc", "fps", "frames",
-         *SIZE_ERROR_KEYS, *_SIZE_COUNT_KEYS, "size_sequences", "size_skipped_sequences"],
-        [[s.tracker, *s.overall.scores().values(), s.fps, s.frames, *z.scores().values(),
-          *z.counts().values(), z.items, z.skipped] for s, z in zip(scores, sizes)],
-    )
-
-    lost_rows = [[s.tracker, _pct(s.lost.precision), _pct(s.lost.recall), str(s.lost.reported), str(s.lost.actual),
-                  str(s.lost.frames)] for s in scores if s.lost is not None]
-    if lost_rows:
-        md.append("## Lost state\n")
-        md.append(f"Does the tracker's `lost` state mean the target is lost? Truly lost: not visible, or IoU < {LOST_IOU}. "
-                  "Precision: share of `lost` frames truly lost; recall: share of truly lost frames called `lost` "
-                  "(frames after the first, pooled).\n")
-        md.append(_markdown(["Tracker", "Precision", "Recall", "Said lost", "Truly lost", "Frames"], lost_rows))
-
-    robust = robustness_rows(scores)
-    if robust:
-        md.append("## Robustness\n")
-        md.append("Each `<tracker>@<perturbation>` result (``eval --perturb``) beside the same tracker's clean result; "
-                  "perturbed figures score the perturbed ground truth (occluded and out-of-view frames count as "
-                  "absent). AUC change in points.\n")
-        md.append(_robustness_table(robust))
-        files["robustness.csv"] = _csv(["tracker", "perturbation", "precision_clean", "precision_perturbed",
-                                        "auc_clean", "auc_perturbed", "auc_change_points"], robust)
-
-    # box sizes, overall
-    md.append("## Box size\n")
-    md.append(_SIZE_NOTE)
-    md.append(_size_table(scores))
-
-    # attributes (paper Tables 3 and 4)
-    attrs = attribute_names(sequences, dataset)
-    per = [attribute_curves(s, sequences, attrs) for s in scores]
-    counts = {a: per[0][a][1] for a in attrs} if per else {}
-    for metric, title, getter in (
-        ("precision", "Precision at 20 px per attribute (UAVDT-style, paper Table 3)", lambda c: c.precision_score),
-        ("auc", "AUC per attribute (VisDrone-style, paper Table 4)", lambda c: c.auc),
-    ):
-        cols = [[getter(s.overall) for s in scores]]
-        for a in attrs:
-            cols.append([getter(p[a][0]) if p[a][0] is not None else None for p in per])
-        cells = _score_columns(cols)
-        headers = ["Tracker", "Overall"] + [f"{a} ({counts[a]})" for a in attrs]
-        md.append(f"## {title}\n")
-        if not attrs:
-            md.append("The dataset reader provides no attribute flags for these sequences.\n")
-        md.append(_markdown(headers, [[n, *c] for n, c in zip(names, cells)]))
-        files[f"attributes_{metric}.csv"] = _csv(
-            ["tracker", "Overall", *attrs], [[n, *[col[i] for col in cols]] for i, n in enumerate(names)]
-        )
-
-    # target sizes
-    sz = [size_curves(s) for s in scores]
-    labels = [b[0] for b in SIZE_BINS]
-    frames_per_bin = {lab: next((x[lab].frames for x in sz if x[lab] is not None), 0) for lab in labels}
-    cols = []
-    headers = ["Tracker"]
-    for lab in labels:
-        for key, short in (("precision_score", "P@20"), ("success_rate", "S@0.5"), ("auc", "AUC")):
-            cols.append([getattr(x[lab], key) if x[lab] is not None else None for x in sz])
-            headers.append(f"{lab} {short}")
-    md.append("## By target size (sqrt of GT area, per frame, frames pooled)\n")
-    md.append("Frames per slice: " + ", ".join(f"{lab} {frames_per_bin[lab]}" for lab in labels) + "\n")
-    md.append(_markdown(headers, [[n, *c] for n, c in zip(names, _score_columns(cols))]))
-    srows = []
-    for n, x in zip(names, sz):
-        for lab in labels:
-            c = x[lab]
-            vals = list(c.scores().values()) if c is not None else [None] * 4
-            srows.append([n, lab, c.frames if c is not None else 0, *vals])
-    files["sizes.csv"] = _csv(["tracker", "size", "frames", "precision", "norm_precision", "success_rate", "auc"],
-                              srows)
-
-    # per sequence
-    qrows = []
-    for s in scores:
-        for q in s.sequences.values():
-            z = q.size
-            qrows.append([s.tracker, q.name, q.frames, q.runs, *q.curves.scores().values(), q.fps,
-                          *z.scores().values(), *z.counts().values()])
-    files["sequences.csv"] = _csv(
-        ["tracker", "sequence", "frames", "runs", "precision", "norm_precision", "success_rate", "auc", "fps",
-         *SIZE_ERROR_KEYS, *_SIZE_COUNT_KEYS],
-        qrows,
-    )
-    # box sizes per sequence: the trackers of one sequence next to each other
-    seq_names = list(dict.fromkeys(n for s in scores for n in s.sequences))
-    rows = []
-    for n in seq_names:
-        for s in scores:
-            q = s.sequences.get(n)
-            if q is not None:
-                rows.append([n, s.tracker, *_size_cells(q.size)])
-    md.append("## Box size per sequence\n")
-    md.append("As in the box-size table above; `-`: no usable frame in that sequence (runs averaged).\n")
-    md.append(_markdown(["Sequence", "Tracker", *_SIZE_HEADERS, *_SIZE_COUNT_HEADERS], rows))
-    md.append("\nPlots: `success.png`, `precision.png`, `norm_precision.png`.\n")
-    files["report.md"] = "\n".join(md)
-    return files
-
-
-# --------------------------------------------------------------------------------------------------
 # the report
 # --------------------------------------------------------------------------------------------------
 def discover_trackers(results: str | Path) -> list[str]:
@@ -679,7 +419,7 @@ def build_report(
     written: list[Path] = []
     for s in scores:
         written.append(write_tracker_outputs(s, out / s.tracker, plots=False))
-    tables = _tables(scores, sequences, dataset)
+    tables = report_tables(scores, sequences, dataset)
     for fname, text in tables.items():
         written.append(atomic_write_text(out / fname, text))
     written += plot_all({s.tracker: s.overall for s in scores}, out, dataset)
@@ -700,29 +440,6 @@ def sequences_for_results(folder: str | Path, sequences: Seq[Sequence],
         return list(sequences)
     perts = parse_perturbations(str(label).split("+"))
     return perturb_sequences_or_report(sequences, perts)[0]
-
-
-def robustness_rows(scores: Seq[TrackerScore]) -> list[list[str]]:
-    """``[tracker, perturbation, clean P@20, perturbed P@20, clean AUC, perturbed AUC, AUC change]``
-    for every ``<tracker>@<perturbation>`` result beside a clean ``<tracker>`` one (clean "-" if absent)."""
-    by_name = {s.tracker: s for s in scores}
-    rows = []
-    for s in scores:
-        base, sep, label = s.tracker.partition("@")
-        if not sep:
-            continue
-        clean = by_name.get(base)
-        c_p = "-" if clean is None else _pct(clean.overall.precision_score)
-        c_a = "-" if clean is None else _pct(clean.overall.auc)
-        delta = "-" if clean is None else f"{100 * (s.overall.auc - clean.overall.auc):+.1f}"
-        rows.append([base, label, c_p, _pct(s.overall.precision_score), c_a, _pct(s.overall.auc), delta])
-    return rows
-
-
-def _robustness_table(rows: list[list[str]]) -> str:
-    """Markdown table of :func:`robustness_rows`."""
-    return _markdown(["Tracker", "Perturbation", "P@20 clean", "P@20 perturbed", "AUC clean", "AUC perturbed",
-                      "AUC change"], rows)
 
 
 def load_sequences(
@@ -807,9 +524,9 @@ def run_report(
     robust = robustness_rows(rep["scores"])
     if robust:
         print("\nRobustness (clean vs perturbed):")
-        print(_robustness_table(robust).strip())
+        print(robustness_table(robust).strip())
     print("\nBox size (natural-log ratios to the GT, factor in brackets; area bias < 0: boxes too small):")
-    print(_size_table(rep["scores"]).strip())
+    print(size_table(rep["scores"]).strip())
     print(f"report: {out / 'report.md'} (tables, CSV and plots in {out})", file=sys.stderr)
     if broken:
         print(f"report: {len(broken)} sequence(s) could not be read and are not in the tables: "
