@@ -463,7 +463,9 @@ class _Run:
 
         try:
             self._train_loop(total_steps, bar)
-        except RuntimeError:
+        except (RuntimeError, ConnectionError, EOFError):
+            # a worker killed by the signal shows up as torch's "worker exited", or, when it dies while
+            # sending a batch, as a reset connection / closed pipe on the result queue
             if self.stop.signum is None:
                 raise
             self._stop_after_dead_workers(bar)
