@@ -16,20 +16,12 @@ FUNCTION_LINES = 80
 
 # module (relative to the package) -> cap on its line count; each is a known split still to do
 MODULE_CAPS = {
-    "data/backgrounds.py": 800,
-    "data/warp_pairs.py": 730,
-    "eval/report.py": 830,
     "track/classifier.py": 800,
     "track/tracker.py": 920,  # the ATOM/COMET algorithm (scheduling, timings, loading and the sequence state split out)
-    "train/trainer.py": 975,  # dataset assembly, the run loop with feature-pool wiring, fault injection
 }
 
 # "module:function" -> cap on its length in lines
 FUNCTION_CAPS = {
-    "data/warp_pairs.py:__init__": 140,
-    "demo.py:run_demo": 85,
-    "eval/report.py:_tables": 125,
-    "eval/execution.py:_run_parallel": 97,
     "track/refine.py:refine_boxes": 106,  # Algorithm 2, one documented algorithm
     "track/tracker.py:_track": 150,  # one frame of ATOM/COMET, in the order the module docstring gives
 }

@@ -4,8 +4,11 @@
 * ``results``: result-file layouts (writing atomically, reading OTB / pytracking / got10k files);
 * ``peers``: ``csrt``, ``kcf``, ``nano``, ``vit`` behind the ``initialize`` / ``track`` protocol;
 * ``runner``: :class:`~comet_tracker.eval.runner.Experiment`, what ``comet-tracker eval`` runs, on the
-  engine in ``execution`` (:func:`evaluate`); ``report``: ``comet-tracker report`` (:func:`run_report`);
-  ``plots``: PNG figures.
+  engine in ``execution`` (:func:`evaluate`); ``perturb``: the robustness perturbations;
+* ``report``: ``comet-tracker report`` (:func:`run_report`), its tables in ``report_tables`` (formatting
+  in ``table_format``, per-attribute and per-size curves in ``breakdowns``); ``plots``: PNG figures;
+* ``calibration``, ``size_transfer``: head quality and Algorithm 2's size response on held-out frames;
+  ``state_fit``: fitting the calibrated lost state; ``speed``: ``comet-tracker bench``.
 
 Submodules are imported on first use, so ``import comet_tracker.eval`` stays cheap.
 """

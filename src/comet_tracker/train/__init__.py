@@ -5,7 +5,12 @@
 * :mod:`.processing` -- crops, augmentation, Algorithm 1 proposals and targets of one pair;
 * :mod:`.loss` -- ``L_IoU + lambda L_CLE``;
 * :mod:`.checkpointing` -- atomic checkpoints (head safetensors + card, training state);
-* :mod:`.trainer` -- ``comet-tracker train`` (:func:`train`, :func:`run_training`).
+* :mod:`.feature_pool` -- backbone features of a fixed pool of samples, reused for many epochs;
+* :mod:`.datasets`, :mod:`.model_setup`, :mod:`.loaders` -- what a run is assembled from (pair sampler,
+  backbone / network / initial head / loss, the DataLoaders and the pool's);
+* :mod:`.distributed`, :mod:`.features`, :mod:`.run_log`, :mod:`.stopping` -- DDP helpers, backbone
+  collation in the workers, CSV / TensorBoard logs, stop signals and the resume tests' fault injection;
+* :mod:`.trainer` -- the run itself, ``comet-tracker train`` (:func:`train`, :func:`run_training`).
 
 Heavy modules load on first use, so ``import comet_tracker.train`` stays cheap.
 """
