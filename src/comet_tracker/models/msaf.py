@@ -67,8 +67,8 @@ class BoxAverage3x3(nn.Module):
 
     Equal to ``nn.AvgPool2d(3, 1, 1, count_include_pad=False)``: border cells are not darkened
     (targets near the crop edge are common after large motions). Written as a depthwise convolution
-    with a ones kernel because PyTorch's CPU ``avg_pool2d`` for NCHW stride-1 input is ~6x slower
-    than the convolution on a 40x36x36 map (the tracker runs this every frame).
+    with a ones kernel because PyTorch's CPU ``avg_pool2d`` for NCHW stride-1 input is several times
+    slower than the convolution on the tracker's maps (it runs every frame).
     """
 
     def forward(self, x: Tensor) -> Tensor:

@@ -290,8 +290,8 @@ class LoggingConfig:
 class RuntimeConfig:
     """How the run uses the machine (never changes the result, except ``num_threads`` on CPU).
 
-    ``backbone_runtime``: ``"onnx"`` runs the frozen backbone with ONNX Runtime (about 2x faster than
-    eager PyTorch on CPU), ``"torch"`` in eager PyTorch, ``"auto"`` picks ONNX on CPU when available.
+    ``backbone_runtime``: ``"onnx"`` runs the frozen backbone with ONNX Runtime (faster than eager PyTorch
+    on CPU; ``benchmarks/backbones.py`` measures it), ``"torch"`` in eager PyTorch, ``"auto"`` picks ONNX on CPU when available.
     ``backbone_in_workers`` (CPU only) runs the backbone where batches are assembled, so workers
     extract features while the main process trains the head. ``channels_last`` stores the head's
     weights and the features NHWC, which makes its CPU convolutions about 10 % faster. ``num_threads`` 0 means cores / local

@@ -128,5 +128,5 @@ def pool_loader(
         log.info("feature pool (%s): %d rows, %.2f GB, built in %.0f s", kind, pool.rows, pool.nbytes() / 1e9, pool.manifest["build_seconds"])
     spe = cfg.schedule.samples_per_epoch if train else 0
     proc = cfg.processing if train and fp.resample_proposals else None
-    # Workers read the rows and redraw the proposals (about 20 ms a pair) while the head trains.
+    # Workers read the rows and redraw the proposals while the head trains.
     return loader(PoolDataset(folder, cfg.seed, spe, proc, n_ref), batches, collate=PoolCollate(channels_last))
