@@ -26,6 +26,11 @@ the filter spectrum (a 1x1 convolution commutes with the FFT). This is the same 
 as :func:`apply_filter` (checked by the tests) at a fraction of the cost of ``conv2d`` with a single
 output channel, which is what makes the 250-sample update affordable on a laptop CPU.
 
+This module keeps the classifier. Around it: :mod:`.spectral` (``SpectralCorrelator``, the Fourier-domain
+correlation), :mod:`.score_upsampling` (the score map at crop resolution), :mod:`.augmentation`
+(``augmented_crops``, the first-frame image samples) and :mod:`.optim` (the Gauss-Newton / CG solvers);
+the public names of the first three are re-exported here.
+
 Geometry: displacements are in crop pixels ``(dx, dy)`` of the target centre from the crop centre.
 Score cell ``z0 = (H-1)/2 + 0.5*(k+1 mod 2)`` (9 for an 18-cell map and a 4x4 kernel) is zero
 displacement, and one cell is ``stride`` crop pixels; labels and localisation use this one rule.
@@ -36,14 +41,15 @@ import math
 from dataclasses import dataclass, field
 from typing import Callable, Literal, Optional
 
-import cv2
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .config import AugmentationConfig, TrackerConfig
+from .augmentation import augmented_crops
+from .config import TrackerConfig
 from .optim import CGState, Vars, conjugate_gradient, gauss_newton_cg, tdot
+from .score_upsampling import bicubic_upsample, fourier_upsample, fourier_upsample_matrix
+from .spectral import SpectralCorrelator
 
 __all__ = [
     "Flag",
@@ -121,167 +127,6 @@ def gaussian_label(size: tuple[int, int], sigma: float, center: Tensor) -> Tenso
     return gy[:, :, None] * gx[:, None, :]
 
 
-class _SpectralMatVec(torch.autograd.Function):
-    """``S[k, n] = sum_c X[k, n, c] q[k, c]`` for fixed sample spectra ``X (bins, N, C)``.
-
-    The product is a batched matrix-vector product. Its adjoint with respect to ``q`` is computed as
-    a batched *vector-matrix* product on ``X`` as stored (``conj(conj(gS)^T X)``), which avoids the
-    conjugate-transposed copy of ``X`` that the generic ``bmm`` backward makes: that copy, 30 MB for
-    a full memory, would otherwise dominate every conjugate-gradient iteration. The backward is made
-    of differentiable operations, so Gauss-Newton's second-order products work through it.
-    """
-
-    @staticmethod
-    def forward(ctx, X: Tensor, q: Tensor) -> Tensor:  # type: ignore[override]
-        ctx.save_for_backward(X, q)
-        return torch.bmm(X, q.resolve_conj().unsqueeze(-1).contiguous()).squeeze(-1)
-
-    @staticmethod
-    def backward(ctx, gS: Tensor):  # type: ignore[override]
-        X, q = ctx.saved_tensors
-        gX = gq = None
-        if ctx.needs_input_grad[1]:
-            gq = _SpectralVecMat.apply(X, gS)
-        if ctx.needs_input_grad[0]:
-            gX = gS.unsqueeze(-1) * q.conj().unsqueeze(1)
-        return gX, gq
-
-
-class _SpectralVecMat(torch.autograd.Function):
-    """``G[k, c] = sum_n conj(X[k, n, c]) g[k, n]``: the adjoint of :class:`_SpectralMatVec` in ``q``."""
-
-    @staticmethod
-    def forward(ctx, X: Tensor, g: Tensor) -> Tensor:  # type: ignore[override]
-        ctx.save_for_backward(X, g)
-        # (gradients arrive as strided views; a contiguous operand keeps bmm on its batched path)
-        return torch.bmm(g.conj().resolve_conj().unsqueeze(1).contiguous(), X).squeeze(1).conj()
-
-    @staticmethod
-    def backward(ctx, gG: Tensor):  # type: ignore[override]
-        X, g = ctx.saved_tensors
-        gX = gg = None
-        if ctx.needs_input_grad[1]:
-            gg = _SpectralMatVec.apply(X, gG)
-        if ctx.needs_input_grad[0]:
-            gX = g.unsqueeze(-1) * gG.conj().unsqueeze(1)
-        return gX, gg
-
-
-class SpectralCorrelator:
-    """:func:`apply_filter` in the Fourier domain, for many fixed samples and a changing filter.
-
-    A sample ``z (C, H, W)`` is zero-padded to ``(H + kh - 1, W + kw - 1)`` (``kh//2`` rows before,
-    the rest after), where circular correlation equals the "same" correlation on the first ``H x W``
-    outputs. Its spectrum is stored as ``(bins, C)``; correlating a filter with ``n`` stored samples is
-    one batched ``(bins, n, C) @ (bins, C, 1)`` product and one inverse FFT.
-    """
-
-    def __init__(self, feature_size: tuple[int, int], kernel_size: tuple[int, int]) -> None:
-        self.H, self.W = int(feature_size[0]), int(feature_size[1])
-        self.kh, self.kw = int(kernel_size[0]), int(kernel_size[1])
-        self.Hp = self.H + self.kh - 1
-        self.Wp = self.W + self.kw - 1
-        self.pad = (self.kw // 2, self.kw - 1 - self.kw // 2, self.kh // 2, self.kh - 1 - self.kh // 2)
-        self.bins = self.Hp * (self.Wp // 2 + 1)
-
-    def spectra(self, z: Tensor) -> Tensor:
-        """``z (N, C, H, W)`` real -> ``(bins, N, C)`` complex spectra of the padded samples."""
-        Z = torch.fft.rfft2(F.pad(z, self.pad))  # (N, C, Hp, Wp//2+1)
-        # contiguous: bmm copies every non-contiguous batch matrix, on every call
-        return Z.flatten(2).permute(2, 0, 1).contiguous()
-
-    def filter_spectrum(self, f: Tensor) -> Tensor:
-        """Conjugate spectrum ``(bins, C)`` of a filter ``(1, C, kh, kw)`` placed at the top-left."""
-        fp = F.pad(f[0], (0, self.Wp - self.kw, 0, self.Hp - self.kh))
-        return torch.fft.rfft2(fp).flatten(1).transpose(0, 1).conj()
-
-    def correlate_spectrum(self, spectra: Tensor, filt_conj: Tensor) -> Tensor:
-        """Scores ``(N, H, W)`` of stored ``spectra (bins, N, C)`` under a conjugate filter spectrum ``(bins, C)``."""
-        S = _SpectralMatVec.apply(spectra, filt_conj)  # (bins, N)
-        n = spectra.shape[1]
-        S = S.reshape(self.Hp, self.Wp // 2 + 1, n).permute(2, 0, 1)
-        s = torch.fft.irfft2(S, s=(self.Hp, self.Wp))
-        return s[:, : self.H, : self.W]
-
-    def correlate(self, spectra: Tensor, f: Tensor) -> Tensor:
-        """:func:`apply_filter` of the samples behind ``spectra`` with ``f (1, C, kh, kw)``: ``(N, H, W)``."""
-        return self.correlate_spectrum(spectra, self.filter_spectrum(f))
-
-
-def _nyquist_pad(S: Tensor, out_h: int, out_w: int, in_h: int, in_w: int) -> Tensor:
-    """Zero-pad an ``rfft2`` spectrum ``(..., in_h, in_w//2+1)`` to ``(..., out_h, out_w//2+1)``.
-
-    Nyquist terms of even sizes are split evenly between +N/2 and -N/2, so the interpolant is real
-    and passes through the original samples.
-    """
-    cw = in_w // 2 + 1
-    out = S.new_zeros(S.shape[:-2] + (out_h, out_w // 2 + 1))
-    if in_w % 2 == 0:
-        S = torch.cat([S[..., :, : cw - 1], 0.5 * S[..., :, cw - 1 :]], dim=-1)
-    pos = (in_h + 1) // 2  # rows 0..pos-1 are non-negative frequencies (Nyquist excluded when even)
-    out[..., :pos, :cw] = S[..., :pos, :]
-    neg = in_h - pos  # negative frequencies (and the Nyquist row when in_h is even)
-    if neg:
-        out[..., out_h - neg :, :cw] = S[..., pos:, :]
-    if in_h % 2 == 0:
-        nyq = S[..., in_h // 2, :]
-        out[..., in_h // 2, :cw] = 0.5 * nyq
-        out[..., out_h - in_h // 2, :cw] = 0.5 * nyq
-    return out
-
-
-def fourier_upsample(scores: Tensor, out_size: tuple[int, int]) -> Tensor:
-    """Trigonometric interpolation of a periodic map ``(..., H, W)`` to ``(..., Ho, Wo)``.
-
-    Output index ``m`` sits at input position ``m * H / Ho``; values at coinciding positions are kept.
-    """
-    H, W = scores.shape[-2:]
-    Ho, Wo = out_size
-    if Ho < H or Wo < W:
-        raise ValueError(f"out_size: expected at least the input size {(H, W)}, got {out_size}")
-    S = torch.fft.rfft2(scores)
-    P = _nyquist_pad(S, Ho, Wo, H, W)
-    return torch.fft.irfft2(P, s=(Ho, Wo)) * (Ho * Wo / (H * W))
-
-
-def fourier_upsample_matrix(n_in: int, n_out: int, dtype: torch.dtype = torch.float32, device: torch.device | str = "cpu") -> Tensor:
-    """The ``(n_out, n_in)`` matrix of 1-D trigonometric interpolation, as :func:`fourier_upsample` does it.
-
-    :func:`fourier_upsample` is linear and separable (zero-padding an ``rfft2`` spectrum, Nyquist
-    terms split evenly, is the tensor product of the same 1-D operation along each axis, and so is
-    its ``Ho Wo / (H W)`` scale), so ``fourier_upsample(s, (Ho, Wo)) = Ry @ s @ Rx^T`` with
-    ``Ry = fourier_upsample_matrix(H, Ho)`` and ``Rx = fourier_upsample_matrix(W, Wo)``: the same map,
-    up to float rounding, for a fraction of the FFT cost on an 18 x 18 -> 288 x 288 score map.
-    Built (in float64) by interpolating the unit vectors.
-    """
-    if n_out < n_in or n_in < 1:
-        raise ValueError(f"n_out: expected at least n_in = {n_in}, got {n_out}")
-    eye = torch.eye(n_in, dtype=torch.float64)
-    S = torch.fft.rfft(eye, dim=0)  # (n_in//2+1, n_in): spectra of the unit vectors, one per column
-    if n_in % 2 == 0:
-        S[-1] = 0.5 * S[-1]  # the Nyquist term, half at +n/2 and half (implicitly) at -n/2
-    P = torch.zeros(n_out // 2 + 1, n_in, dtype=torch.complex128)
-    P[: S.shape[0]] = S
-    R = torch.fft.irfft(P, n=n_out, dim=0) * (n_out / n_in)
-    return R.to(dtype=dtype, device=device)
-
-
-def bicubic_upsample(scores: Tensor, out_size: tuple[int, int]) -> Tensor:
-    """Bicubic interpolation with the same index mapping and periodicity as :func:`fourier_upsample`."""
-    H, W = scores.shape[-2:]
-    Ho, Wo = out_size
-    lead = scores.shape[:-2]
-    x = scores.reshape(1, -1, H, W)
-    padded = F.pad(x, (2, 2, 2, 2), mode="circular")
-    ys = torch.arange(Ho, dtype=scores.dtype, device=scores.device) * (H / Ho) + 2
-    xs = torch.arange(Wo, dtype=scores.dtype, device=scores.device) * (W / Wo) + 2
-    gy = 2.0 * ys / (H + 3) - 1.0
-    gx = 2.0 * xs / (W + 3) - 1.0
-    grid = torch.stack(torch.meshgrid(gx, gy, indexing="xy"), dim=-1)[None]
-    out = F.grid_sample(padded, grid, mode="bicubic", padding_mode="border", align_corners=True)
-    return out.reshape(*lead, Ho, Wo)
-
-
 def update_sample_weights(
     weights: Tensor,
     previous_replace_index: Optional[int],
@@ -318,77 +163,6 @@ def update_sample_weights(
         weights /= min_w + weights[num_init:].sum()
         weights[:num_init] = min_w / num_init
     return r
-
-
-# --------------------------------------------------------------------------------------------------
-# first-frame augmentation (docs/design.md §5.1)
-# --------------------------------------------------------------------------------------------------
-def _cut_window(img: np.ndarray, x0: int, y0: int, size: int) -> np.ndarray:
-    """``size x size`` window with top-left ``(x0, y0)``; outside pixels replicate the border."""
-    H, W = img.shape[:2]
-    ys = np.clip(np.arange(y0, y0 + size), 0, H - 1)
-    xs = np.clip(np.arange(x0, x0 + size), 0, W - 1)
-    if 0 <= y0 and y0 + size <= H and 0 <= x0 and x0 + size <= W:
-        return img[y0 : y0 + size, x0 : x0 + size]
-    return img[ys][:, xs]
-
-
-def _gaussian_kernel(sigma: float) -> np.ndarray:
-    half = int(math.ceil(2.0 * sigma))
-    t = np.arange(-half, half + 1, dtype=np.float64)
-    k = np.exp(-0.5 * (t / sigma) ** 2)
-    return (k / k.sum()).astype(np.float32)
-
-
-def augmented_crops(
-    patch: np.ndarray,
-    crop_size: int,
-    aug: AugmentationConfig,
-    random_shift_factor: float,
-    generator: torch.Generator,
-) -> tuple[np.ndarray, np.ndarray]:
-    """ATOM's first-frame image samples from an expanded patch centred on the target.
-
-    ``patch`` is the ``(S, S, 3)`` float32 crop covering ``augmentation_expansion_factor`` times the
-    search region at the crop's resolution. Each transform (identity, shifts, relative shifts, flip,
-    blurs, rotations about the patch centre, in that order) acts on the whole patch; then a
-    ``crop_size`` window is cut from its centre, offset so that the content moves by the transform's
-    integer shift ``(dx, dy)``. Flip, blur and rotation samples each draw a random shift, uniform in
-    ``+-random_shift_factor * crop_size / 2`` (truncated towards zero). Pairs are ``(x, y)`` ordered.
-
-    Returns ``(crops (N, crop, crop, 3) float32, shifts (N, 2) float32 = (dx, dy) crop px)``.
-    """
-    S = patch.shape[0]
-    centre = (S - crop_size + 1) // 2  # top-left of the centred window
-
-    def rand_shift() -> tuple[int, int]:
-        u = torch.rand(2, generator=generator, dtype=torch.float64).numpy()
-        return tuple(int(v) for v in (u - 0.5) * crop_size * random_shift_factor)  # type: ignore[return-value]
-
-    crops: list[np.ndarray] = []
-    shifts: list[tuple[int, int]] = []
-
-    def add(img: np.ndarray, shift: tuple[int, int]) -> None:
-        dx, dy = int(shift[0]), int(shift[1])
-        crops.append(np.ascontiguousarray(_cut_window(img, centre - dx, centre - dy, crop_size)))
-        shifts.append((dx, dy))
-
-    add(patch, (0, 0))
-    for s in aug.shift:
-        add(patch, (int(s[0]), int(s[1])))
-    for s in aug.relative_shift:
-        add(patch, (int(s[0] * crop_size / 2), int(s[1] * crop_size / 2)))
-    if aug.fliplr:
-        add(np.ascontiguousarray(patch[:, ::-1]), rand_shift())
-    for sx, sy in aug.blur:
-        blurred = cv2.sepFilter2D(patch, -1, _gaussian_kernel(sx), _gaussian_kernel(sy), borderType=cv2.BORDER_REPLICATE)
-        add(blurred, rand_shift())
-    for angle in aug.rotate:
-        # OpenCV's pixel-index centre (S-1)/2 is the continuous centre S/2 of the patch.
-        R = cv2.getRotationMatrix2D(((S - 1) / 2.0, (S - 1) / 2.0), float(angle), 1.0)
-        rotated = cv2.warpAffine(patch, R, (S, S), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        add(rotated, rand_shift())
-    return np.stack(crops).astype(np.float32, copy=False), np.asarray(shifts, dtype=np.float32)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -771,6 +545,19 @@ class OnlineClassifier:
             forget_factor=self.cfg.direction_forget_factor,
         )
         self.filter = (self.filter.detach() + df).detach()
+
+    def frame_update(
+        self, sample: Optional[Tensor], displacement: tuple[float, float], hard_negative: bool, cg_iter: int
+    ) -> Optional[Tensor]:
+        """End of a tracked frame: store ``sample`` (if any, :meth:`update_memory`), then ``cg_iter``
+        filter CG iterations (:meth:`train`); returns the filter after them. The tracker runs it now
+        or queues it on a worker thread (``overlap_stages``) as this bound method, so a
+        re-initialisation of the tracker cannot redirect it to another sequence's classifier."""
+        if sample is not None:
+            self.update_memory(sample, displacement, hard_negative=hard_negative)
+        if cg_iter > 0:
+            self.train(cg_iter)
+        return self.filter
 
     def training_loss(self) -> float:
         """Current value of the memory objective (diagnostics and tests)."""

@@ -6,16 +6,24 @@ Public contract (docs/design.md §6.2)::
     tracker.initialize(image, (x, y, w, h))
     out = tracker.track(image)          # TrackOutput(box, score, state)
 
-Per frame (docs/design.md §2.2):
+Per frame (docs/design.md §2.2), one ``Tracker`` method per step, which ``Tracker._track`` calls in this order:
 
-1. crop the search region (``search_area_scale`` x the target's sqrt-area, resized to the crop size)
-   at the previous position and scale;
-2. one backbone pass; the classifier scores its ``block4`` map (docs/decisions.md D12), the score map is
-   upsampled and localised (normal / hard_negative / uncertain / not_found);
-3. unless not_found: move to the classifier's peak, then refine the box with the head
-   (Algorithm 2: 10 boxes, 5 steps of IoU ascent + CLE descent, mean of the top 3);
-4. store the frame in the classifier memory when the flag is normal or hard_negative, and run the
-   filter CG on hard-negative frames and every ``train_skipping``-th frame.
+1. ``_crop``: crop the search region (``search_area_scale`` x the target's sqrt-area, resized to the
+   crop size) at the previous position and scale, moved with the camera first
+   (``camera_motion_compensation``; a target the camera carried out of view is not_found this frame);
+2. ``_localize``: one backbone pass; the classifier scores its ``block4`` map (docs/decisions.md D12),
+   the score map is upsampled and localised (normal / hard_negative / uncertain / not_found);
+3. ``_move_and_refine``: unless not_found: move to the classifier's peak, then refine the box with the
+   head (Algorithm 2: 10 boxes, 5 steps of IoU ascent + CLE descent, mean of the top 3);
+4. ``_found_evidence``: a found target's state evidence (with ``state_gates_learning``, a frame the
+   calibrated state model does not believe is kept out of the classifier's memory);
+5. ``_learn``: store the frame in the classifier memory when the flag is normal or hard_negative, and
+   run the filter CG on hard-negative frames and every ``train_skipping``-th frame;
+6. ``_report_box``: the box to report; a lost target's box is held while the search region moves on
+   (``lost_motion_model``), and after ``redetect_after`` lost frames the whole frame is searched
+   (``redetection``);
+7. ``_calibrated_state``: with ``state_model = "calibrated"``, the state and score from the state
+   model (and ``redetect_on_state``).
 
 ``state`` follows the classifier flag: normal / hard_negative -> ``"tracked"``, uncertain ->
 ``"uncertain"``, not_found -> ``"lost"`` (the previous box is kept and its low score reported).
@@ -36,20 +44,24 @@ the stages really overlap.
 This module keeps the algorithm. Around it: :mod:`.sequence_state` (``Tracker.state``, everything
 ``initialize`` sets and ``track`` updates), :mod:`.loading` (``load_tracker``'s files and config
 layers, the shared backbone runners, the head's test-stream runtime), :mod:`.scheduling` (thread
-counts, the worker threads and the queue of classifier updates) and :mod:`.timing` (``StageTimings``).
+counts, the worker threads and the queue of classifier updates), :mod:`.timing` (``StageTimings``),
+:mod:`.boxes` (the init box, the position bounds, the reported box), :mod:`.box_update` (from
+Algorithm 2's result to the new box: its settings, the predicted IoU, the scale-drift safeguards),
+:mod:`.target_motion` (camera motion, the out-of-view veto, lost-target motion) and
+:mod:`.redetection` (the whole-frame search for a lost target).
 
 One continuous box convention everywhere (``geometry.CropTransform``): the crop is centred exactly
 on the target centre ``x + w/2``; there is no ``(w-1)/2`` and no integer rounding of positions.
-The reported box is always finite, inside the image and at least 1 x 1 pixel.
+The reported box is always finite, inside the image and at least 1 x 1 pixel (:mod:`.boxes`).
 """
 from __future__ import annotations
 
 import math
 import os
 from concurrent.futures import Future
+from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Optional, Union
 
-import cv2
 import numpy as np
 import torch
 from torch import Tensor
@@ -58,31 +70,26 @@ from ..data.sequence import to_rgb
 from ..devices import resolve_device
 from ..geometry import CropTransform, as_box, sample_crop
 from ..protocol import TrackOutput
-from .camera_motion import CameraMotionEstimator, apply_motion
-from .classifier import Localization, OnlineClassifier, augmented_crops
+from .augmentation import augmented_crops
+from .box_update import predicted_iou, refine_kwargs, safeguarded_size
+from .boxes import MIN_INIT_SIZE, clamp_position, clamp_to_image, init_box_in_image, output_box
+from .camera_motion import CameraMotionEstimator
+from .classifier import Localization, OnlineClassifier
 from .config import TrackerConfig, round_crop_size
+from .frame_evidence import calibrated_state, frame_evidence
 from .loading import backbone_runner, check_overrides, head_test_stream, load_model
+from .redetection import RECENT_TEMPLATE_EVERY, grey_patch, jump_to, redetect
 from .refine import RefineResult, jitter_boxes, refine_boxes
 from .scheduling import StageScheduler, UpdateArgs, default_backbone_threads, frame_threads, torch_threads
 from .sequence_state import SequenceState
-from .state_model import (
-    StateEvidence, outside_share, patch_correlation, state_features, state_of_probability, state_probability,
-)
+from .state_model import StateEvidence, state_probability
+from .target_motion import expected_target, motion_update
 from .timing import StageTimings
 
 __all__ = [
-    "TrackOutput",
-    "Tracker",
-    "SequenceState",
-    "StageTimings",
-    "load_tracker",
-    "check_overrides",
-    "resolve_device",
-    "default_backbone_threads",
-    "STATE_OF_FLAG",
-    "clamp_to_image",
-    "init_box_in_image",
-    "MIN_INIT_SIZE",
+    "TrackOutput", "Tracker", "SequenceState", "StageTimings", "load_tracker", "check_overrides", "resolve_device",
+    "default_backbone_threads", "STATE_OF_FLAG", "clamp_to_image", "init_box_in_image", "MIN_INIT_SIZE",
+    "predicted_iou", "safeguarded_size", "refine_kwargs",
 ]
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -100,103 +107,33 @@ def _tree_mean0(x: Any) -> Any:
     raise ValueError(f"modulation: expected a tensor or a tuple of tensors, got {type(x).__name__}")
 
 
-def refine_kwargs(cfg: TrackerConfig) -> dict[str, Any]:
-    """The keyword arguments of :func:`refine_boxes` that a ``TrackerConfig`` sets (Algorithm 2's n, beta, K...)."""
-    return dict(
-        iterations=cfg.box_refinement_iter,
-        step_length=cfg.box_refinement_step_length,
-        step_decay=cfg.box_refinement_step_decay,
-        cle_step=cfg.cle_step,
-        cle_kind=cfg.cle_objective,
-        top_k=cfg.iounet_k,
-        maximal_aspect_ratio=cfg.maximal_aspect_ratio,
-        rescore_after_last_step=cfg.rescore_after_last_step,
-        topk_weighting=cfg.topk_weighting,
-    )
+@dataclass(eq=False)
+class _Frame:
+    """One ``track`` call's intermediate results, handed from step to step (module docstring, steps 1-7)."""
 
+    img: Optional[np.ndarray] = None  # the frame, RGB uint8
+    predicted_box: Optional[np.ndarray] = None  # where the last box is expected now (moved with the camera)
+    out_of_view: bool = False  # the camera carried a tracked target wholly out of view (out_of_view_veto)
+    pos_before: Optional[np.ndarray] = None  # the position before this frame's move
+    T: Optional[CropTransform] = None  # the search crop
+    crop: Optional[Tensor] = None  # the search crop's pixels, (1, 3, S, S) on the device
+    feats: Optional[Mapping[str, Tensor]] = None  # the backbone's maps of the crop
+    test_future: Optional[Future] = None  # the head's test stream, running on a worker (overlap_stages)
+    z: Optional[Tensor] = None  # the classifier's projected sample
+    loc: Optional[Localization] = None  # the classifier's localisation
+    refined: Optional[RefineResult] = None  # Algorithm 2's result (None: not run)
+    learn_pos: Optional[np.ndarray] = None  # where the classifier learns the target to be
+    jump_px: float = 0.0  # image px the classifier's peak moved the target
+    believed: bool = True  # the state model does not veto learning from this frame (state_gates_learning)
+    box: Optional[np.ndarray] = None  # the box reported
+    score: float = 0.0  # the score reported
+    state: str = ""  # the state reported
+    redetected: bool = False  # re-detection moved the target this frame
 
-def predicted_iou(score: float) -> float:
-    """The head's refinement score in IoU units, clamped to [0, 1].
-
-    The heads are trained on ``2 * IoU - 1`` targets (IoU-Net's [-1, 1] range, docs/decisions.md D7), so a score
-    ``s`` means an IoU of ``(s + 1) / 2``; NaN (no box survived) maps to 0.
-    """
-    if not math.isfinite(score):
-        return 0.0
-    return min(1.0, max(0.0, 0.5 * (float(score) + 1.0)))
-
-
-def safeguarded_size(old: np.ndarray, refined: np.ndarray, score: float, cfg: TrackerConfig) -> np.ndarray:
-    """The new target size ``(w, h)`` from the refined box's size under the scale-drift safeguards.
-
-    With the defaults it is ``refined`` itself (ATOM / Algorithm 2). Otherwise, in this order: keep
-    ``old`` when the predicted IoU is below ``min_size_update_iou``; interpolate in log space with
-    weight ``size_update_rate`` (times the predicted IoU with ``size_update_iou_weighting``); bound
-    the change of scale ``sqrt(w*h)`` by ``max_scale_change`` and of aspect ``w/h`` by
-    ``max_aspect_change``. Every step works on logs, so the result is positive and finite whenever
-    ``old`` is. (``size_update_margin`` is decided before, in ``Tracker._refine``: it needs the head.)
-    """
-    refined = np.asarray(refined, dtype=np.float64)
-    old = np.asarray(old, dtype=np.float64)
-    q = predicted_iou(score)
-    if cfg.min_size_update_iou > 0.0 and q < cfg.min_size_update_iou:
-        return old.copy()
-    a = float(cfg.size_update_rate) * (q if cfg.size_update_iou_weighting else 1.0)
-    if a >= 1.0 and cfg.max_scale_change == 0.0 and cfg.max_aspect_change == 0.0:
-        return refined.copy()
-    lo, lr = np.log(old), np.log(refined)
-    d = a * (lr - lo)  # per-axis log change
-    ds, da = 0.5 * (d[0] + d[1]), d[0] - d[1]  # log scale change, log aspect change
-    if cfg.max_scale_change > 0.0:
-        m = math.log(cfg.max_scale_change)
-        ds = min(m, max(-m, ds))
-    if cfg.max_aspect_change > 0.0:
-        m = math.log(cfg.max_aspect_change)
-        da = min(m, max(-m, da))
-    return np.exp(lo + np.array([ds + 0.5 * da, ds - 0.5 * da]))
-
-
-MIN_INIT_SIZE = 1.0  # px: a smaller target box has no pixels to learn from
-_RECENT_TEMPLATE_EVERY = 10  # frames between refreshes of the re-detection's recent template
-_COARSE_TEMPLATE_SIDE = 6.0  # px: the re-detection's coarse search runs at the scale that gives the template this short side
-
-
-def init_box_in_image(box: np.ndarray, width: int, height: int) -> np.ndarray:
-    """The init box the tracker starts from: ``box`` itself for every real box, else an error or a cut.
-
-    A box entirely outside the image is a ``ValueError`` naming it and the image size. A width or
-    height below ``MIN_INIT_SIZE`` (1 px) is a ``ValueError`` naming the box: there is no
-    target to learn (and sizes such as 1e-300 would under- and overflow the search-area arithmetic).
-    A box reaching more than a whole image size beyond the image (``--init 0,0,1e30,1e30``) is cut
-    to the image expanded by its own size on every side, which keeps the arithmetic finite; a box
-    that overhangs the image by less, as ground truth of targets entering the view does, is kept as
-    it is (ATOM starts from the raw box).
-    """
-    b = np.asarray(box, dtype=np.float64)
-    if b[0] >= width or b[1] >= height or b[0] + b[2] <= 0 or b[1] + b[3] <= 0:
-        raise ValueError(f"box_xywh: {b.tolist()} lies entirely outside the {width}x{height} image")
-    if not (b[2] >= MIN_INIT_SIZE and b[3] >= MIN_INIT_SIZE):
-        raise ValueError(
-            f"box_xywh: width and height must be at least {MIN_INIT_SIZE:g} px, got {b.tolist()}"
-        )
-    x1, y1 = max(b[0], -float(width)), max(b[1], -float(height))
-    x2, y2 = min(b[0] + b[2], 2.0 * width), min(b[1] + b[3], 2.0 * height)
-    if (x1, y1, x2, y2) == (b[0], b[1], b[0] + b[2], b[1] + b[3]):
-        return b
-    return np.array([x1, y1, max(x2 - x1, MIN_INIT_SIZE), max(y2 - y1, MIN_INIT_SIZE)], dtype=np.float64)
-
-
-def clamp_to_image(box: np.ndarray, width: int, height: int) -> np.ndarray:
-    """The box as reported: intersected with the image, keeping at least a 1 x 1 px box inside it."""
-    x, y, w, h = (float(v) for v in box)
-    vals = [x, y, w, h]
-    if not all(math.isfinite(v) for v in vals):
-        raise RuntimeError(f"internal error: non-finite box {vals}")
-    x1 = min(max(x, 0.0), width - 1.0)
-    y1 = min(max(y, 0.0), height - 1.0)
-    x2 = min(max(x + w, x1 + 1.0), float(width))
-    y2 = min(max(y + h, y1 + 1.0), float(height))
-    return np.array([x1, y1, x2 - x1, y2 - y1], dtype=np.float64)
+    @property
+    def flag(self) -> str:
+        """The classifier's flag for this frame (normal / hard_negative / uncertain / not_found)."""
+        return self.loc.flag
 
 
 def _state_field(name: str) -> property:
@@ -340,18 +277,6 @@ class Tracker:
             st.target_sz = st.target_sz * (clamped / scale)
         st.target_scale = clamped
 
-    def _clamp_position(self, pos: np.ndarray) -> np.ndarray:
-        """ATOM's ``update_state``: the centre may leave the image by at most 0.3 x the target size."""
-        margin = 0.3 * self.state.target_sz
-        lo = -margin
-        hi = np.asarray(self.state.image_wh, dtype=np.float64) + margin
-        return np.clip(pos, lo, hi)
-
-    def _output_box(self) -> np.ndarray:
-        st = self.state
-        box = np.concatenate([st.pos - st.target_sz / 2.0, st.target_sz])
-        return clamp_to_image(box, *st.image_wh)
-
     # ------------------------------------------------------------------ initialise
     def initialize(self, image: np.ndarray, box_xywh: Any) -> None:
         """Start a sequence from ``image`` (RGB or grayscale uint8) and the target box ``(x, y, w, h)``.
@@ -410,7 +335,7 @@ class Tracker:
         size, the scale that fits the search area between the sample-size bounds, the crop size and the
         scale bounds of later frames, the first look of the target and the camera-motion reference."""
         cfg = self.config
-        first_patch = self._grey_patch(img, box)
+        first_patch = grey_patch(img, box)
         evidence = StateEvidence(first_area=float(box[2] * box[3]), first_patch=first_patch)
         estimator = None
         if cfg.camera_motion_compensation:
@@ -483,328 +408,192 @@ class Tracker:
             return self._track(image)
 
     def _track(self, image: np.ndarray) -> TrackOutput:
-        cfg = self.config
-        tm = self.timings
-        st = self.state
-        sched = self._scheduler
-        overlap = bool(cfg.overlap_stages)
-        test_future: Optional[Future] = None
+        """One frame: the steps of the module docstring, in its order, on one :class:`_Frame`."""
+        f = _Frame()
         try:
-            with tm.stage("crop"), torch_threads(cfg.small_op_threads):
-                img = self._check_image(image, st.image_wh)
-                args = sched.take_deferred()
-                if args is not None:
-                    # the previous frame's memory update and filter CG, next to this frame's crop and
-                    # backbone (and, with filter_update_delay, the next frames too)
-                    due = st.frame_num + 1 + cfg.filter_update_delay
-                    sched.update_in_background(due, self._update_classifier, st.classifier, *args)
-                st.frame_num += 1
-                # where the last box is expected now (moved with the camera; may lie beyond the frame)
-                predicted_centre = (st.virtual_pos if st.virtual_pos is not None else st.pos).copy()
-                if st.motion_estimator is not None:
-                    predicted_centre = self._compensate_camera_motion(img, predicted_centre)
-                predicted_box = np.concatenate([predicted_centre - st.target_sz / 2.0, st.target_sz])
-                # the camera carried the last box wholly out of view: the target cannot be in this frame.
-                # Only from a tracked target (or one already vetoed): a lost target's predicted position
-                # follows the background, which a camera that follows its target leaves behind.
-                out_of_view = (cfg.out_of_view_veto and st.motion_estimator is not None
-                               and outside_share(predicted_box, st.image_wh) >= 1.0
-                               and (st.vetoing or st.lost_frames == 0))
-                st.vetoing = out_of_view
-                if out_of_view:
-                    st.virtual_pos = predicted_centre.copy()
-                pos_before = st.pos.copy()
-                T = st.search_transform()
-                crop = self._to_tensor(sample_crop(img, T)[None])
-            with tm.stage("backbone"):
-                feats = self.backbone.features(crop)  # our own crop: in range by construction, no pixel scan
-            if overlap and self.head is not None:
-                test_future = sched.submit(self._test_features, feats)  # needed unless the target is lost
-            with tm.stage("classifier"), torch.inference_mode(), torch_threads(cfg.small_op_threads):
-                clf = st.classifier
-                z = clf.project(clf.prepare(feats[cfg.classifier_feature]))
-                st.score_filter = sched.due_filter(st.frame_num, st.score_filter)  # the filter this frame is scored with
-                if cfg.use_classifier:
-                    loc = clf.localize(clf.scores(z, st.score_filter), tuple(st.target_sz / st.target_scale), st.crop_size)
-                else:
-                    loc = Localization("normal", (0.0, 0.0), st.last_score)
-                if out_of_view:
-                    loc = Localization("not_found", (0.0, 0.0), 0.0, 0.0)
-            flag = loc.flag
-            refined: Optional[RefineResult] = None
-            learn_pos = st.pos
-            jump_px = 0.0
-            if flag != "not_found":
-                disp = np.asarray(loc.displacement, dtype=np.float64) * st.target_scale
-                jump_px = float(np.hypot(disp[0], disp[1]))
-                st.pos = self._clamp_position(st.pos + disp)
-                learn_pos = st.pos.copy()
-                if self.head is not None:
-                    with tm.stage("refinement"), torch_threads(cfg.small_op_threads):
-                        update_scale = cfg.update_scale_when_uncertain or flag != "uncertain"
-                        if test_future is not None:
-                            test = test_future.result()
-                            test_future = None
-                        else:
-                            with torch.no_grad():
-                                test = self._test_features(feats)
-                        refined = self._refine(test, T, update_scale)
-                    if cfg.use_iounet_pos_for_learning:
-                        learn_pos = st.pos.copy()
-            # A found target's evidence is complete here (its box is final), so the calibrated state
-            # can keep a frame the model does not believe out of the classifier's memory.
-            believed = True
-            if flag != "not_found":
-                # lost_frames 0: found this frame (the loss count is reset below, in _motion_update)
-                st.state_features = self._evidence(img, loc, flag, refined, jump_px, predicted_box,
-                                                   self._output_box(), redetected=False, lost_frames=0)
-                if cfg.state_gates_learning and cfg.state_model == "calibrated":
-                    believed = state_probability(cfg.state_weights, st.state_features) >= cfg.state_lost_below
-            with tm.stage("classifier"), torch.no_grad(), torch_threads(cfg.small_op_threads):
-                hard = flag == "hard_negative" and believed
-                sample: Optional[Tensor] = None
-                d = (0.0, 0.0)
-                if flag in ("normal", "hard_negative") and believed:
-                    dd = np.asarray(T.points_to_crop(learn_pos), dtype=np.float64) - st.crop_size / 2.0
-                    sample, d = z.clone(), (float(dd[0]), float(dd[1]))
-                if hard:
-                    cg_iter = cfg.hard_negative_CG_iter
-                elif (st.frame_num - 1) % cfg.train_skipping == 0:
-                    cg_iter = cfg.CG_iter
-                else:
-                    cg_iter = 0
-                if sample is not None or cg_iter > 0:
-                    if overlap:
-                        sched.deferred = (sample, d, hard, cg_iter)  # runs at the start of the next frame
-                    else:
-                        self._run_update_now((sample, d, hard, cg_iter))
+            self._crop(f, image)  # 1. the search crop, where the camera moved the target
+            self._localize(f)  # 2. backbone, classifier scores, localisation
+            self._move_and_refine(f)  # 3. to the classifier's peak, then Algorithm 2
+            self._found_evidence(f)  # 4. a found target's state evidence
+            self._learn(f)  # 5. classifier memory and filter CG
         except BaseException:
             # never leave work running into the caller's code (or the next call) on an error path
-            sched.wait_pending()
+            self._scheduler.wait_pending()
             raise
         finally:
-            if test_future is not None:
-                test_future.exception()
-        score = float(loc.score) if math.isfinite(loc.score) else 0.0
-        box_out = self._motion_update(flag, pos_before)
-        state = STATE_OF_FLAG[flag]
-        redetected = False
+            if f.test_future is not None:
+                f.test_future.exception()
+        self._report_box(f)  # 6. the reported box: lost handling and re-detection
+        self._calibrated_state(f)  # 7. the state model's state and score
+        out = TrackOutput(f.box, f.score, f.state)
+        if self.config.debug:
+            self.debug_info = {"frame": self.state.frame_num, "flag": f.flag, "localization": f.loc,
+                               "refinement": f.refined}
+        return out
+
+    def _crop(self, f: _Frame, image: np.ndarray) -> None:
+        """Step 1: check the frame, start the classifier update the last frame left on its worker, move
+        the expected target with the camera (``target_motion.expected_target``) and cut the search crop."""
+        cfg = self.config
+        st = self.state
+        sched = self._scheduler
+        with self.timings.stage("crop"), torch_threads(cfg.small_op_threads):
+            f.img = self._check_image(image, st.image_wh)
+            args = sched.take_deferred()
+            if args is not None:
+                # the previous frame's memory update and filter CG, next to this frame's crop and
+                # backbone (and, with filter_update_delay, the next frames too)
+                due = st.frame_num + 1 + cfg.filter_update_delay
+                sched.update_in_background(due, st.classifier.frame_update, *args)
+            st.frame_num += 1
+            f.predicted_box, f.out_of_view = expected_target(st, cfg, f.img)
+            f.pos_before = st.pos.copy()
+            f.T = st.search_transform()
+            f.crop = self._to_tensor(sample_crop(f.img, f.T)[None])
+
+    def _localize(self, f: _Frame) -> None:
+        """Step 2: one backbone pass (the head's test stream then starts on its worker), the classifier's
+        scores with the filter due at this frame, and their localisation (not_found while out of view)."""
+        cfg = self.config
+        st = self.state
+        with self.timings.stage("backbone"):
+            f.feats = self.backbone.features(f.crop)  # our own crop: in range by construction, no pixel scan
+        if cfg.overlap_stages and self.head is not None:
+            f.test_future = self._scheduler.submit(self._test_features, f.feats)  # needed unless the target is lost
+        with self.timings.stage("classifier"), torch.inference_mode(), torch_threads(cfg.small_op_threads):
+            clf = st.classifier
+            f.z = clf.project(clf.prepare(f.feats[cfg.classifier_feature]))
+            st.score_filter = self._scheduler.due_filter(st.frame_num, st.score_filter)  # the filter this frame is scored with
+            if cfg.use_classifier:
+                f.loc = clf.localize(clf.scores(f.z, st.score_filter), tuple(st.target_sz / st.target_scale), st.crop_size)
+            else:
+                f.loc = Localization("normal", (0.0, 0.0), st.last_score)
+            if f.out_of_view:
+                f.loc = Localization("not_found", (0.0, 0.0), 0.0, 0.0)
+
+    def _move_and_refine(self, f: _Frame) -> None:
+        """Step 3, unless not_found: move to the classifier's peak, then (with a head) Algorithm 2 in
+        this frame's crop, which sets the position and, unless an uncertain flag keeps it, the size."""
+        cfg = self.config
+        st = self.state
+        f.learn_pos = st.pos
+        if f.flag == "not_found":
+            return
+        disp = np.asarray(f.loc.displacement, dtype=np.float64) * st.target_scale
+        f.jump_px = float(np.hypot(disp[0], disp[1]))
+        st.pos = clamp_position(st, st.pos + disp)
+        f.learn_pos = st.pos.copy()
+        if self.head is None:
+            return
+        with self.timings.stage("refinement"), torch_threads(cfg.small_op_threads):
+            update_scale = cfg.update_scale_when_uncertain or f.flag != "uncertain"
+            if f.test_future is not None:
+                test = f.test_future.result()
+                f.test_future = None
+            else:
+                with torch.no_grad():
+                    test = self._test_features(f.feats)
+            f.refined = self._refine(test, f.T, update_scale)
+        if cfg.use_iounet_pos_for_learning:
+            f.learn_pos = st.pos.copy()
+
+    def _found_evidence(self, f: _Frame) -> None:
+        """Step 4: a found target's evidence is complete here (its box is final), so the calibrated state
+        can keep a frame the model does not believe out of the classifier's memory (``state_gates_learning``)."""
+        cfg = self.config
+        st = self.state
+        if f.flag == "not_found":
+            return  # a lost target's evidence waits for the loss bookkeeping and re-detection (_report_box)
+        # lost_frames 0: found this frame (the loss count is reset in _report_box's motion_update)
+        st.state_features = frame_evidence(st, f.img, f.loc, f.flag, f.refined, f.jump_px, f.predicted_box,
+                                           output_box(st), redetected=False, lost_frames=0)
+        if cfg.state_gates_learning and cfg.state_model == "calibrated":
+            f.believed = state_probability(cfg.state_weights, st.state_features) >= cfg.state_lost_below
+
+    def _learn(self, f: _Frame) -> None:
+        """Step 5: the frame's sample (normal or hard_negative flags the state model believes) and filter CG
+        iterations (hard negatives, every ``train_skipping``-th frame): run now, or with ``overlap_stages``
+        deferred to the start of the next frame (its worker)."""
+        cfg = self.config
+        st = self.state
+        with self.timings.stage("classifier"), torch.no_grad(), torch_threads(cfg.small_op_threads):
+            hard = f.flag == "hard_negative" and f.believed
+            sample: Optional[Tensor] = None
+            d = (0.0, 0.0)
+            if f.flag in ("normal", "hard_negative") and f.believed:
+                dd = np.asarray(f.T.points_to_crop(f.learn_pos), dtype=np.float64) - st.crop_size / 2.0
+                sample, d = f.z.clone(), (float(dd[0]), float(dd[1]))
+            if hard:
+                cg_iter = cfg.hard_negative_CG_iter
+            elif (st.frame_num - 1) % cfg.train_skipping == 0:
+                cg_iter = cfg.CG_iter
+            else:
+                cg_iter = 0
+            if sample is not None or cg_iter > 0:
+                if cfg.overlap_stages:
+                    self._scheduler.deferred = (sample, d, hard, cg_iter)  # runs at the start of the next frame
+                else:
+                    self._run_update_now((sample, d, hard, cg_iter))
+
+    def _report_box(self, f: _Frame) -> None:
+        """Step 6: the box, score and state to report. A lost target's box is held while its search region
+        moves on (``target_motion.motion_update``); after ``redetect_after`` lost frames (and once the
+        out-of-view patience is over) the whole frame is searched (:mod:`.redetection`). A confidently
+        tracked frame refreshes re-detection's recent template now and then."""
+        cfg = self.config
+        st = self.state
+        flag, loc = f.flag, f.loc
+        f.score = float(loc.score) if math.isfinite(loc.score) else 0.0
+        f.box = motion_update(st, cfg, flag, f.pos_before)
+        f.state = STATE_OF_FLAG[flag]
         if flag != "not_found":
             st.virtual_pos = None
         if (flag == "not_found" and cfg.redetection and st.lost_frames >= cfg.redetect_after
-                and not (out_of_view and st.lost_frames <= cfg.out_of_view_patience)):
-            with tm.stage("classifier"), torch.no_grad(), torch_threads(cfg.small_op_threads):
-                found = self._redetect(img)
+                and not (f.out_of_view and st.lost_frames <= cfg.out_of_view_patience)):
+            with self.timings.stage("classifier"), torch.no_grad(), torch_threads(cfg.small_op_threads):
+                found = redetect(self, f.img)
             if found is not None:
-                score = self._jump_to(found)
-                box_out, state = self._output_box(), "uncertain"
-                redetected = True
-        elif (cfg.redetection and state == "tracked" and score >= cfg.redetect_min_score and believed
-              and st.frame_num % _RECENT_TEMPLATE_EVERY == 0):
-            st.recent_template = self._grey_patch(img, box_out)
-        st.last_score = score
+                f.score = jump_to(self, found)
+                f.box, f.state = output_box(st), "uncertain"
+                f.redetected = True
+        elif (cfg.redetection and f.state == "tracked" and f.score >= cfg.redetect_min_score and f.believed
+              and st.frame_num % RECENT_TEMPLATE_EVERY == 0):
+            st.recent_template = grey_patch(f.img, f.box)
+        st.last_score = f.score
         if flag == "not_found":
             # after the loss bookkeeping and any re-detection jump (the box and lost count are this frame's)
-            found_loc = Localization(flag, loc.displacement, score, loc.second_score) if redetected else loc
-            st.state_features = self._evidence(img, found_loc, flag, refined, jump_px, predicted_box, box_out,
-                                               redetected, st.lost_frames)
-        if cfg.state_model == "calibrated":
-            score = state_probability(cfg.state_weights, st.state_features)
-            state = state_of_probability(score, cfg.state_lost_below, cfg.state_tracked_above)
-            # found by the classifier, disbelieved by the state model for redetect_after frames running:
-            # the tracker is on something else, so look for the target elsewhere (redetect_on_state)
-            st.disbelieved = st.disbelieved + 1 if (state == "lost" and flag != "not_found") else 0
-            if cfg.redetection and cfg.redetect_on_state and st.disbelieved >= cfg.redetect_after:
-                with tm.stage("classifier"), torch.no_grad(), torch_threads(cfg.small_op_threads):
-                    found = self._redetect(img)
-                if found is not None:
-                    st.disbelieved = 0
-                    c_score = self._jump_to(found)
-                    box_out = self._output_box()
-                    st.last_score = c_score
-                    jumped = Localization(flag, (0.0, 0.0), c_score, 0.0)
-                    st.state_features = self._evidence(img, jumped, flag, None, 0.0, predicted_box, box_out, True, 0)
-                    score = state_probability(cfg.state_weights, st.state_features)
-                    state = state_of_probability(score, cfg.state_lost_below, cfg.state_tracked_above)
-        out = TrackOutput(box_out, score, state)
-        if cfg.debug:
-            self.debug_info = {"frame": st.frame_num, "flag": flag, "localization": loc, "refinement": refined}
-        return out
+            found_loc = Localization(flag, loc.displacement, f.score, loc.second_score) if f.redetected else loc
+            st.state_features = frame_evidence(st, f.img, found_loc, flag, f.refined, f.jump_px, f.predicted_box, f.box,
+                                               f.redetected, st.lost_frames)
 
-    def _jump_to(self, found: tuple[np.ndarray, float, np.ndarray]) -> float:
-        """Move to a re-detected ``(position, classifier score, size)``; returns the score."""
-        st = self.state
-        st.pos, score, size = found
-        st.target_sz = size
-        self._set_scale(math.sqrt(float(np.prod(st.target_sz)) / float(np.prod(st.base_target_sz))))
-        st.lost_frames = 0
-        st.held_box = None
-        st.virtual_pos = None
-        return float(score)
-
-    def _evidence(self, img: np.ndarray, loc: Localization, flag: str, refined: Optional[RefineResult], jump_px: float,
-                  predicted_box: np.ndarray, box: np.ndarray, redetected: bool, lost_frames: int) -> np.ndarray:
-        """This frame's :data:`~comet_tracker.track.state_model.STATE_FEATURES` for the reported ``box``."""
-        st = self.state
-        s = float(loc.score) if math.isfinite(loc.score) else 0.0
-        iou = predicted_iou(refined.score) if refined is not None and refined.box is not None else None
-        return state_features(
-            st.state_evidence, score=s, second_score=float(loc.second_score), flag=flag, predicted_iou=iou,
-            lost_frames=lost_frames, jump_px=jump_px, box=box, predicted_box=predicted_box,
-            image_wh=st.image_wh, redetected=redetected,
-            appearance=patch_correlation(self._grey_patch(img, box), st.state_evidence.first_patch),
-        )
-
-    @staticmethod
-    def _grey_patch(img: np.ndarray, box: np.ndarray) -> Optional[np.ndarray]:
-        """The grey pixels of ``box`` (xywh) inside ``img``, or None when fewer than 3 x 3 remain."""
-        H, W = img.shape[:2]
-        x0, y0 = int(math.floor(max(box[0], 0))), int(math.floor(max(box[1], 0)))
-        x1, y1 = int(math.ceil(min(box[0] + box[2], W))), int(math.ceil(min(box[1] + box[3], H)))
-        if x1 - x0 < 3 or y1 - y0 < 3:
-            return None
-        return cv2.cvtColor(np.ascontiguousarray(img[y0:y1, x0:x1]), cv2.COLOR_RGB2GRAY)
-
-    def _redetect(self, img: np.ndarray) -> Optional[tuple[np.ndarray, float, np.ndarray]]:
-        """Coarse-to-fine search of the whole frame (``redetection``, config docstring).
-
-        Coarse: normalised cross-correlation over the whole (grey, downscaled) frame of the first
-        frame's target, at its own and at the current size, and of its latest confidently tracked
-        look (refreshed every 10 tracked frames), which costs milliseconds where classifier tiles at
-        the target's magnification would take hundreds of backbone passes for a small target.
-        Fine: at the ``redetect_tiles_per_frame`` best peaks away from the lost position, a search
-        crop through the backbone, the online classifier and (when there is one) the IoU head, all
-        of which must accept the candidate; with a head, Algorithm 2 first fits the box from the
-        candidate (the target may have changed size while hidden), and the head's predicted IoU of
-        the fitted box is what must reach ``redetect_min_iou``. Returns the confirmed
-        ``(position, classifier score, size)``.
-        """
-        st = self.state
+    def _calibrated_state(self, f: _Frame) -> None:
+        """Step 7, with ``state_model = "calibrated"``: the state and score from the state model. Found by
+        the classifier but disbelieved for ``redetect_after`` frames running, the tracker is on something
+        else, so it looks for the target elsewhere (``redetect_on_state``)."""
         cfg = self.config
-        if st.redetect_template is None:
-            return None
-        W, H = st.image_wh
-        side = float(st.crop_size * st.target_scale)
-        cur = tuple(max(3, int(round(v))) for v in st.target_sz)
-        # (grey template, its size in the frame): the first frame's target at its own size and at the
-        # current size (the size estimate may have moved), and the latest confidently tracked look
-        jobs = [(st.redetect_template, st.redetect_template.shape[::-1])]
-        if abs(math.log(cur[0] * cur[1] / float(st.redetect_template.size))) > 0.3:
-            jobs.append((st.redetect_template, cur))
-        if st.recent_template is not None:
-            jobs.append((st.recent_template, st.recent_template.shape[::-1]))
-        grey = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
-        peaks: list[tuple[float, np.ndarray]] = []
-        for tmpl, (w, h) in jobs:
-            if w >= W or h >= H:
-                continue
-            # a working scale at which the template's short side is _COARSE_TEMPLATE_SIDE px (never above full size)
-            sc = min(1.0, max(0.25, _COARSE_TEMPLATE_SIDE / min(w, h)))
-            small = grey if sc == 1.0 else cv2.resize(grey, (max(1, round(W * sc)), max(1, round(H * sc))), interpolation=cv2.INTER_AREA)
-            tw, th = max(3, round(w * sc)), max(3, round(h * sc))
-            if tw >= small.shape[1] or th >= small.shape[0]:
-                continue
-            patch = cv2.resize(tmpl, (tw, th), interpolation=cv2.INTER_AREA)
-            response = np.nan_to_num(cv2.matchTemplate(small, patch, cv2.TM_CCOEFF_NORMED), nan=-1.0)
-            lx, ly = (st.pos[0] - w / 2.0) * sc, (st.pos[1] - h / 2.0) * sc
-            r = side / 4.0 * sc  # the lost position is searched by the normal pass every frame
-            response[max(0, int(ly - r)):max(0, int(ly + r) + 1), max(0, int(lx - r)):max(0, int(lx + r) + 1)] = -1.0
-            for _ in range(cfg.redetect_tiles_per_frame):
-                py, px = divmod(int(np.argmax(response)), response.shape[1])
-                if response[py, px] <= 0.0:
-                    break
-                peaks.append((float(response[py, px]), np.array([(px + tw / 2.0) / sc, (py + th / 2.0) / sc])))
-                nms = max(tw, th)  # the next peak is another place, not the same one
-                response[max(0, py - nms):py + nms + 1, max(0, px - nms):px + nms + 1] = -1.0
-        peaks.sort(key=lambda t: -t[0])
-        chosen: list[np.ndarray] = []
-        for _, c in peaks:
-            if all(np.hypot(*(c - o)) > side / 4 for o in chosen):
-                chosen.append(c)
-            if len(chosen) == cfg.redetect_tiles_per_frame:
-                break
-        clf = st.classifier
-        best: Optional[tuple[np.ndarray, float, np.ndarray]] = None
-        tsz_crop = tuple(st.target_sz / st.target_scale)
-        for centre in chosen:
-            T = CropTransform((float(centre[0]), float(centre[1])), side, int(st.crop_size))
-            feats = self.backbone.features(self._to_tensor(sample_crop(img, T)[None]))
-            z = clf.project(clf.prepare(feats[cfg.classifier_feature]))
-            loc = clf.localize(clf.scores(z, st.score_filter), tsz_crop, st.crop_size)
-            if loc.flag == "not_found" or not (loc.score >= cfg.redetect_min_score):
-                continue
-            pos = centre + np.asarray(loc.displacement, dtype=np.float64) * st.target_scale
-            size = st.target_sz.copy()
-            if self.head is not None:
-                # Algorithm 2 from the candidate (its size may have changed while it was lost); the
-                # head must predict a good overlap for the box it ends with
-                result, box, _ = self._refine_from(self._test_features(feats), T, pos, size)
-                if box is None or predicted_iou(result.score) < cfg.redetect_min_iou:
-                    continue
-                pos, size = box[:2] + box[2:] / 2.0, np.maximum(box[2:], 1.0)
-            if best is None or loc.score > best[1]:
-                best = (self._clamp_position(pos), float(loc.score), size)
-        return best
-
-    def _compensate_camera_motion(self, img: np.ndarray, centre: np.ndarray) -> np.ndarray:
-        """Move the search centre (and a lost target's held box) with the camera (config docstring).
-
-        ``centre`` is where the target was (unclamped while it is lost); returns where the camera's
-        motion carries it, unclamped (``centre`` itself when the motion is not trusted)."""
         st = self.state
-        prev_box = np.concatenate([st.pos - st.target_sz / 2.0, st.target_sz])
-        est = st.motion_estimator.estimate(img, prev_box)
-        st.camera_motion = est
-        if est is None:
-            return centre
-        # While the target is lost, its position may leave the frame (a pan): it is followed
-        # unclamped, so that when the view comes back the search region comes back with it.
-        moved = apply_motion(est.matrix, centre)
-        st.pos = self._clamp_position(moved)
-        st.virtual_pos = moved if (st.lost_frames > 0 and not np.array_equal(moved, st.pos)) else None
-        if st.held_box is not None:
-            c = apply_motion(est.matrix, st.held_box[:2] + st.held_box[2:] / 2.0)
-            st.held_box = clamp_to_image(np.concatenate([c - st.held_box[2:] / 2.0, st.held_box[2:]]), *st.image_wh)
-        return moved
-
-    def _motion_update(self, flag: str, pos_before: np.ndarray) -> np.ndarray:
-        """The box to report for this frame; keeps the velocity and, while the target is lost, moves
-        the search region along it (``lost_motion_model``) while the reported box stays the last one found."""
-        st = self.state
-        cfg = self.config
-        if flag == "not_found":
-            if st.held_box is None:
-                st.held_box = self._output_box()
-            st.lost_frames += 1
-            if cfg.lost_motion_model == "constant_velocity" and st.lost_frames <= cfg.max_extrapolation_frames:
-                st.pos = self._clamp_position(st.pos + st.velocity)
-            return st.held_box.copy()
-        if flag in ("normal", "hard_negative") and st.lost_frames == 0:
-            # a re-detection jump after a loss is not motion, so only tracked-to-tracked steps count
-            m = cfg.velocity_momentum
-            st.velocity = (1.0 - m) * st.velocity + m * (st.pos - pos_before)
-        st.lost_frames = 0
-        st.held_box = None
-        return self._output_box()
-
-    @staticmethod
-    def _update_classifier(
-        clf: OnlineClassifier, sample: Optional[Tensor], displacement: tuple[float, float], hard: bool, cg_iter: int
-    ) -> Optional[Tensor]:
-        """End of a frame for the classifier: store the sample (if any), then ``cg_iter`` filter CG
-        iterations; returns the filter after them (``clf`` is bound when the update is queued, so
-        a re-initialisation cannot redirect it)."""
-        if sample is not None:
-            clf.update_memory(sample, displacement, hard_negative=hard)
-        if cg_iter > 0:
-            clf.train(cg_iter)
-        return clf.filter
+        if cfg.state_model != "calibrated":
+            return
+        f.score, f.state = calibrated_state(cfg, st.state_features)
+        st.disbelieved = st.disbelieved + 1 if (f.state == "lost" and f.flag != "not_found") else 0
+        if not (cfg.redetection and cfg.redetect_on_state and st.disbelieved >= cfg.redetect_after):
+            return
+        with self.timings.stage("classifier"), torch.no_grad(), torch_threads(cfg.small_op_threads):
+            found = redetect(self, f.img)
+        if found is not None:
+            st.disbelieved = 0
+            c_score = jump_to(self, found)
+            f.box = output_box(st)
+            st.last_score = c_score
+            jumped = Localization(f.flag, (0.0, 0.0), c_score, 0.0)
+            st.state_features = frame_evidence(st, f.img, jumped, f.flag, None, 0.0, f.predicted_box, f.box, True, 0)
+            f.score, f.state = calibrated_state(cfg, st.state_features)
 
     def _run_update_now(self, args: UpdateArgs) -> None:
         """The current frame's classifier update in the calling thread, after the queued ones; its
         filter is due ``1 + filter_update_delay`` frames later, as in the overlapped order."""
         due = self.state.frame_num + 1 + self.config.filter_update_delay
-        self._scheduler.update_now(due, self._update_classifier, self.state.classifier, *args)
+        self._scheduler.update_now(due, self.state.classifier.frame_update, *args)
 
     def flush(self) -> None:
         """Finish every classifier update queued so far (``overlap_stages``, ``filter_update_delay``);
@@ -872,7 +661,7 @@ class Tracker:
         result, box, predict = self._refine_from(test, T, st.pos, st.target_sz)
         if box is None:
             return result
-        st.pos = self._clamp_position(box[:2] + box[2:] / 2.0)
+        st.pos = clamp_position(st, box[:2] + box[2:] / 2.0)
         if update_scale and cfg.size_update_margin > 0.0 and not self._size_change_pays(predict, T, box):
             update_scale = False
         if update_scale:

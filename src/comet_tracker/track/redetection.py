@@ -1,0 +1,151 @@
+"""Re-detection: finding a lost target anywhere in the frame (``redetection``, beyond the paper;
+docs/design.md §2.2 step 9).
+
+The normal search only looks around the last position. After ``redetect_after`` lost frames (or,
+with ``redetect_on_state``, frames the state model disbelieves) the tracker calls :func:`redetect`:
+
+* coarse (:func:`template_candidates`): normalised cross-correlation over the whole grey, downscaled
+  frame of the target's first look, at its own and at the current size, and of its latest
+  confidently tracked look (refreshed every ``RECENT_TEMPLATE_EVERY`` tracked frames). It costs
+  milliseconds, where classifier tiles at the target's magnification would take hundreds of backbone
+  passes for a small target;
+* fine: at the ``redetect_tiles_per_frame`` best peaks away from the lost position, the tracker's own
+  stages on a search crop (backbone, online classifier and, with a head, Algorithm 2), all of which
+  must accept the candidate.
+
+:func:`jump_to` then moves the tracker there. The templates are grey patches of frames
+(:func:`grey_patch`), kept in the tracker's ``SequenceState`` (``redetect_template``, ``recent_template``).
+"""
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Optional
+
+import cv2
+import numpy as np
+
+from ..geometry import CropTransform, sample_crop
+from .box_update import predicted_iou
+from .boxes import clamp_position
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .sequence_state import SequenceState
+    from .tracker import Tracker
+
+__all__ = ["RECENT_TEMPLATE_EVERY", "COARSE_TEMPLATE_SIDE", "Found", "grey_patch", "template_candidates",
+           "redetect", "jump_to"]
+
+RECENT_TEMPLATE_EVERY = 10  # frames between refreshes of the re-detection's recent template
+COARSE_TEMPLATE_SIDE = 6.0  # px: the re-detection's coarse search runs at the scale that gives the template this short side
+
+#: A confirmed re-detection: ``(position, classifier score, size)`` in image pixels.
+Found = tuple[np.ndarray, float, np.ndarray]
+
+
+def grey_patch(img: np.ndarray, box: np.ndarray) -> Optional[np.ndarray]:
+    """The grey pixels of ``box`` (xywh) inside ``img``, or None when fewer than 3 x 3 remain."""
+    H, W = img.shape[:2]
+    x0, y0 = int(math.floor(max(box[0], 0))), int(math.floor(max(box[1], 0)))
+    x1, y1 = int(math.ceil(min(box[0] + box[2], W))), int(math.ceil(min(box[1] + box[3], H)))
+    if x1 - x0 < 3 or y1 - y0 < 3:
+        return None
+    return cv2.cvtColor(np.ascontiguousarray(img[y0:y1, x0:x1]), cv2.COLOR_RGB2GRAY)
+
+
+def template_candidates(img: np.ndarray, st: "SequenceState", tiles: int) -> list[np.ndarray]:
+    """The coarse search: up to ``tiles`` places ``(x, y)`` (image px) where the target's templates
+    match ``img`` best, at least a quarter of the search side apart and away from the lost position
+    (which the normal pass searches every frame). Needs ``st.redetect_template``."""
+    W, H = st.image_wh
+    side = float(st.crop_size * st.target_scale)
+    cur = tuple(max(3, int(round(v))) for v in st.target_sz)
+    # (grey template, its size in the frame): the first frame's target at its own size and at the
+    # current size (the size estimate may have moved), and the latest confidently tracked look
+    jobs = [(st.redetect_template, st.redetect_template.shape[::-1])]
+    if abs(math.log(cur[0] * cur[1] / float(st.redetect_template.size))) > 0.3:
+        jobs.append((st.redetect_template, cur))
+    if st.recent_template is not None:
+        jobs.append((st.recent_template, st.recent_template.shape[::-1]))
+    grey = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    peaks: list[tuple[float, np.ndarray]] = []
+    for tmpl, (w, h) in jobs:
+        if w >= W or h >= H:
+            continue
+        # a working scale at which the template's short side is COARSE_TEMPLATE_SIDE px (never above full size)
+        sc = min(1.0, max(0.25, COARSE_TEMPLATE_SIDE / min(w, h)))
+        small = grey if sc == 1.0 else cv2.resize(grey, (max(1, round(W * sc)), max(1, round(H * sc))), interpolation=cv2.INTER_AREA)
+        tw, th = max(3, round(w * sc)), max(3, round(h * sc))
+        if tw >= small.shape[1] or th >= small.shape[0]:
+            continue
+        patch = cv2.resize(tmpl, (tw, th), interpolation=cv2.INTER_AREA)
+        response = np.nan_to_num(cv2.matchTemplate(small, patch, cv2.TM_CCOEFF_NORMED), nan=-1.0)
+        lx, ly = (st.pos[0] - w / 2.0) * sc, (st.pos[1] - h / 2.0) * sc
+        r = side / 4.0 * sc  # the lost position is searched by the normal pass every frame
+        response[max(0, int(ly - r)):max(0, int(ly + r) + 1), max(0, int(lx - r)):max(0, int(lx + r) + 1)] = -1.0
+        for _ in range(tiles):
+            py, px = divmod(int(np.argmax(response)), response.shape[1])
+            if response[py, px] <= 0.0:
+                break
+            peaks.append((float(response[py, px]), np.array([(px + tw / 2.0) / sc, (py + th / 2.0) / sc])))
+            nms = max(tw, th)  # the next peak is another place, not the same one
+            response[max(0, py - nms):py + nms + 1, max(0, px - nms):px + nms + 1] = -1.0
+    peaks.sort(key=lambda t: -t[0])
+    chosen: list[np.ndarray] = []
+    for _, c in peaks:
+        if all(np.hypot(*(c - o)) > side / 4 for o in chosen):
+            chosen.append(c)
+        if len(chosen) == tiles:
+            break
+    return chosen
+
+
+def redetect(tracker: "Tracker", img: np.ndarray) -> Optional[Found]:
+    """Coarse-to-fine search of the whole frame ``img`` for ``tracker``'s lost target (module docstring).
+
+    Each coarse candidate gets a search crop through the tracker's backbone and online classifier
+    (score at least ``redetect_min_score``) and, when there is a head, Algorithm 2 from the candidate
+    (the target may have changed size while hidden), whose fitted box must have a predicted IoU of at
+    least ``redetect_min_iou``. Returns the best confirmed ``(position, classifier score, size)``, or
+    None. Changes no tracker state but the random generator's.
+    """
+    st = tracker.state
+    cfg = tracker.config
+    if st.redetect_template is None:
+        return None
+    side = float(st.crop_size * st.target_scale)
+    chosen = template_candidates(img, st, cfg.redetect_tiles_per_frame)
+    clf = st.classifier
+    best: Optional[Found] = None
+    tsz_crop = tuple(st.target_sz / st.target_scale)
+    for centre in chosen:
+        T = CropTransform((float(centre[0]), float(centre[1])), side, int(st.crop_size))
+        feats = tracker.backbone.features(tracker._to_tensor(sample_crop(img, T)[None]))
+        z = clf.project(clf.prepare(feats[cfg.classifier_feature]))
+        loc = clf.localize(clf.scores(z, st.score_filter), tsz_crop, st.crop_size)
+        if loc.flag == "not_found" or not (loc.score >= cfg.redetect_min_score):
+            continue
+        pos = centre + np.asarray(loc.displacement, dtype=np.float64) * st.target_scale
+        size = st.target_sz.copy()
+        if tracker.head is not None:
+            # Algorithm 2 from the candidate (its size may have changed while it was lost); the
+            # head must predict a good overlap for the box it ends with
+            result, box, _ = tracker._refine_from(tracker._test_features(feats), T, pos, size)
+            if box is None or predicted_iou(result.score) < cfg.redetect_min_iou:
+                continue
+            pos, size = box[:2] + box[2:] / 2.0, np.maximum(box[2:], 1.0)
+        if best is None or loc.score > best[1]:
+            best = (clamp_position(st, pos), float(loc.score), size)
+    return best
+
+
+def jump_to(tracker: "Tracker", found: Found) -> float:
+    """Move ``tracker`` to a re-detected ``(position, classifier score, size)`` (the target counts as
+    found again); returns the score."""
+    st = tracker.state
+    st.pos, score, size = found
+    st.target_sz = size
+    tracker._set_scale(math.sqrt(float(np.prod(st.target_sz)) / float(np.prod(st.base_target_sz))))
+    st.lost_frames = 0
+    st.held_box = None
+    st.virtual_pos = None
+    return float(score)

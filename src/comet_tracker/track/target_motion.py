@@ -1,0 +1,92 @@
+"""Where the target is expected from one frame to the next, beyond the classifier (docs/design.md §2.2 steps 2 and 8).
+
+Two motions, both beyond the paper and both off in ``TrackerConfig``:
+
+* the camera's (``camera_motion_compensation``): :func:`expected_target` moves the search centre, and a
+  lost target's held box, with the frame-to-frame image motion that ``SequenceState.motion_estimator``
+  measures, and tells whether that motion carried a tracked target wholly out of view
+  (``out_of_view_veto``: the frame is then not_found, whatever the classifier says);
+* the target's own (``lost_motion_model``): :func:`motion_update` keeps a running velocity from
+  tracked-to-tracked steps and, while the target is lost, moves the search region along it while
+  the reported box stays the last one found.
+
+Both act on the tracker's :class:`~comet_tracker.track.sequence_state.SequenceState` and nothing else.
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .boxes import clamp_position, clamp_to_image, output_box
+from .camera_motion import apply_motion
+from .config import TrackerConfig
+from .state_model import outside_share
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .sequence_state import SequenceState
+
+__all__ = ["expected_target", "compensate_camera_motion", "motion_update"]
+
+
+def compensate_camera_motion(st: "SequenceState", img: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """Move the search centre (and a lost target's held box) with the camera (config docstring).
+
+    ``centre`` is where the target was (unclamped while it is lost); returns where the camera's
+    motion carries it, unclamped (``centre`` itself when the motion is not trusted)."""
+    prev_box = np.concatenate([st.pos - st.target_sz / 2.0, st.target_sz])
+    est = st.motion_estimator.estimate(img, prev_box)
+    st.camera_motion = est
+    if est is None:
+        return centre
+    # While the target is lost, its position may leave the frame (a pan): it is followed
+    # unclamped, so that when the view comes back the search region comes back with it.
+    moved = apply_motion(est.matrix, centre)
+    st.pos = clamp_position(st, moved)
+    st.virtual_pos = moved if (st.lost_frames > 0 and not np.array_equal(moved, st.pos)) else None
+    if st.held_box is not None:
+        c = apply_motion(est.matrix, st.held_box[:2] + st.held_box[2:] / 2.0)
+        st.held_box = clamp_to_image(np.concatenate([c - st.held_box[2:] / 2.0, st.held_box[2:]]), *st.image_wh)
+    return moved
+
+
+def expected_target(st: "SequenceState", cfg: TrackerConfig, img: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Where the last box is expected in frame ``img``, moved with the camera (it may lie beyond the
+    frame), and whether the out-of-view veto holds for this frame.
+
+    The veto holds when the camera carried the last box wholly out of view: the target cannot be in
+    this frame. Only from a tracked target (or one already vetoed): a lost target's predicted position
+    follows the background, which a camera that follows its target leaves behind. While it holds,
+    the target's position is followed beyond the frame (``virtual_pos``).
+    """
+    predicted_centre = (st.virtual_pos if st.virtual_pos is not None else st.pos).copy()
+    if st.motion_estimator is not None:
+        predicted_centre = compensate_camera_motion(st, img, predicted_centre)
+    predicted_box = np.concatenate([predicted_centre - st.target_sz / 2.0, st.target_sz])
+    out_of_view = (cfg.out_of_view_veto and st.motion_estimator is not None
+                   and outside_share(predicted_box, st.image_wh) >= 1.0
+                   and (st.vetoing or st.lost_frames == 0))
+    st.vetoing = out_of_view
+    if out_of_view:
+        st.virtual_pos = predicted_centre.copy()
+    return predicted_box, out_of_view
+
+
+def motion_update(st: "SequenceState", cfg: TrackerConfig, flag: str, pos_before: np.ndarray) -> np.ndarray:
+    """The box to report for this frame, given the classifier's ``flag`` and where the target was
+    before this frame's move (``pos_before``); keeps the velocity and, while the target is lost, moves
+    the search region along it (``lost_motion_model``) while the reported box stays the last one found."""
+    if flag == "not_found":
+        if st.held_box is None:
+            st.held_box = output_box(st)
+        st.lost_frames += 1
+        if cfg.lost_motion_model == "constant_velocity" and st.lost_frames <= cfg.max_extrapolation_frames:
+            st.pos = clamp_position(st, st.pos + st.velocity)
+        return st.held_box.copy()
+    if flag in ("normal", "hard_negative") and st.lost_frames == 0:
+        # a re-detection jump after a loss is not motion, so only tracked-to-tracked steps count
+        m = cfg.velocity_momentum
+        st.velocity = (1.0 - m) * st.velocity + m * (st.pos - pos_before)
+    st.lost_frames = 0
+    st.held_box = None
+    return output_box(st)
