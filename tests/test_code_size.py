@@ -14,16 +14,12 @@ PACKAGE = Path(comet_tracker.__file__).resolve().parent
 MODULE_LINES = 700
 FUNCTION_LINES = 80
 
-# module (relative to the package) -> cap on its line count; each is a known split still to do
-MODULE_CAPS = {
-    "track/classifier.py": 800,
-    "track/tracker.py": 920,  # the ATOM/COMET algorithm (scheduling, timings, loading and the sequence state split out)
-}
+# module (relative to the package) -> cap on its line count; each is a known split still to do (none left)
+MODULE_CAPS: dict[str, int] = {}
 
 # "module:function" -> cap on its length in lines
 FUNCTION_CAPS = {
     "track/refine.py:refine_boxes": 106,  # Algorithm 2, one documented algorithm
-    "track/tracker.py:_track": 150,  # one frame of ATOM/COMET, in the order the module docstring gives
 }
 
 
