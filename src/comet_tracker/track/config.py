@@ -371,9 +371,12 @@ class ExtensionsConfig:
             the prediction comes back into view or ``out_of_view_patience`` lost frames have passed
             (in case the motion estimate drifted). ``False`` lets the classifier decide, as ATOM.
         redetection: once the target has been lost for ``redetect_after`` frames, search the rest of
-            the frame too: search-region tiles at the target's scale, nearest first, growing to the
-            whole frame, ``redetect_tiles_per_frame`` of them per lost frame (each costs one backbone
-            pass and one classifier scoring). A candidate is taken only when the classifier scores it
+            the frame too (:mod:`comet_tracker.track.redetection`): a normalised cross-correlation
+            of the target's templates over the whole downscaled frame proposes
+            ``redetect_tiles_per_frame`` places per lost frame, and ``redetect_ring_tiles`` more are
+            search-region tiles around the lost position, nearest ring first, growing to the whole
+            frame over the lost frames (each place costs one backbone pass and one classifier
+            scoring; 0 ring tiles: the template search alone). A candidate is taken only when the classifier scores it
             at least ``redetect_min_score`` and, with an IoU head, the head predicts an IoU of at
             least ``redetect_min_iou`` for the target's box there (look-alikes abound in aerial
             video); the tracker then jumps to it and reports ``uncertain`` for that frame.
@@ -421,6 +424,7 @@ class ExtensionsConfig:
     redetection: bool = False
     redetect_after: int = 5
     redetect_tiles_per_frame: int = 2
+    redetect_ring_tiles: int = 0
     redetect_min_score: float = 0.35
     redetect_min_iou: float = 0.6
     state_model: Literal["classifier", "calibrated"] = "classifier"
@@ -443,6 +447,7 @@ class ExtensionsConfig:
         _count("redetect_after", self.redetect_after, minimum=1)
         _count("out_of_view_patience", self.out_of_view_patience)
         _count("redetect_tiles_per_frame", self.redetect_tiles_per_frame, minimum=1)
+        _count("redetect_ring_tiles", self.redetect_ring_tiles, minimum=0)
         for name in ("redetect_min_score", "redetect_min_iou"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):

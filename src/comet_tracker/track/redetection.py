@@ -9,9 +9,14 @@ with ``redetect_on_state``, frames the state model disbelieves) the tracker call
   confidently tracked look (refreshed every ``RECENT_TEMPLATE_EVERY`` tracked frames). It costs
   milliseconds, where classifier tiles at the target's magnification would take hundreds of backbone
   passes for a small target;
-* fine: at the ``redetect_tiles_per_frame`` best peaks away from the lost position, the tracker's own
-  stages on a search crop (backbone, online classifier and, with a head, Algorithm 2), all of which
-  must accept the candidate.
+* near (:func:`ring_candidates`, ``redetect_ring_tiles`` per lost frame, off by default): search
+  regions tiled around the lost position, nearest ring first, a few more each lost frame, growing
+  ring by ring to the whole frame. The template search misses a target whose look has changed while
+  it was hidden (a surfer turning in the waves); the classifier on these tiles does not need the
+  template, only to be near;
+* fine: at the ``redetect_tiles_per_frame`` best peaks away from the lost position and at the ring
+  tiles, the tracker's own stages on a search crop (backbone, online classifier and, with a head,
+  Algorithm 2), all of which must accept the candidate.
 
 :func:`jump_to` then moves the tracker there. The templates are grey patches of frames
 (:func:`grey_patch`), kept in the tracker's ``SequenceState`` (``redetect_template``, ``recent_template``).
@@ -33,7 +38,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from .tracker import Tracker
 
 __all__ = ["RECENT_TEMPLATE_EVERY", "COARSE_TEMPLATE_SIDE", "Found", "grey_patch", "template_candidates",
-           "redetect", "jump_to"]
+           "ring_offsets", "ring_candidates", "redetect", "jump_to"]
 
 RECENT_TEMPLATE_EVERY = 10  # frames between refreshes of the re-detection's recent template
 COARSE_TEMPLATE_SIDE = 6.0  # px: the re-detection's coarse search runs at the scale that gives the template this short side
@@ -99,6 +104,31 @@ def template_candidates(img: np.ndarray, st: "SequenceState", tiles: int) -> lis
     return chosen
 
 
+def ring_offsets(rings: int) -> list[tuple[int, int]]:
+    """Tile offsets ``(i, j)`` (in search-region sides) of rings 1..``rings`` around the centre, nearest
+    ring first and, within a ring, nearest tile first (then by angle, so the order is fixed)."""
+    out = [(i, j) for r in range(1, rings + 1) for i in range(-r, r + 1) for j in range(-r, r + 1) if max(abs(i), abs(j)) == r]
+    return sorted(out, key=lambda o: (max(abs(o[0]), abs(o[1])), math.hypot(*o), math.atan2(o[1], o[0])))
+
+
+def ring_candidates(st: "SequenceState", count: int, redetect_after: int) -> list[np.ndarray]:
+    """The ``count`` tile centres (image px) of this lost frame: the ring tiles around the lost position
+    (one search-region side apart), taken in :func:`ring_offsets` order from where the previous lost
+    frame stopped and around again once the frame is covered. Tiles whose centre is off the frame are
+    skipped."""
+    if count <= 0:
+        return []
+    W, H = st.image_wh
+    side = float(st.crop_size * st.target_scale)
+    rings = max(1, int(math.ceil(max(W, H) / side)))
+    tiles = [st.pos + side * np.array(o, dtype=np.float64) for o in ring_offsets(rings)]
+    tiles = [c for c in tiles if 0.0 <= c[0] < W and 0.0 <= c[1] < H]
+    if not tiles:
+        return []
+    start = (max(0, st.lost_frames - redetect_after) * count) % len(tiles)
+    return [tiles[(start + k) % len(tiles)] for k in range(min(count, len(tiles)))]
+
+
 def redetect(tracker: "Tracker", img: np.ndarray) -> Optional[Found]:
     """Coarse-to-fine search of the whole frame ``img`` for ``tracker``'s lost target (module docstring).
 
@@ -114,6 +144,7 @@ def redetect(tracker: "Tracker", img: np.ndarray) -> Optional[Found]:
         return None
     side = float(st.crop_size * st.target_scale)
     chosen = template_candidates(img, st, cfg.redetect_tiles_per_frame)
+    chosen += ring_candidates(st, cfg.redetect_ring_tiles, cfg.redetect_after)
     clf = st.classifier
     best: Optional[Found] = None
     tsz_crop = tuple(st.target_sz / st.target_scale)

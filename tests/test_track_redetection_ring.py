@@ -1,0 +1,58 @@
+"""Re-detection's ring tiles (redetect_ring_tiles): search regions around the lost position, nearest
+ring first, a few per lost frame, covering the frame and then starting again."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from comet_tracker.config import ConfigError
+from comet_tracker.track.config import TrackerConfig
+from comet_tracker.track.redetection import ring_candidates, ring_offsets
+from comet_tracker.track.sequence_state import SequenceState
+
+
+def test_ring_offsets_are_rings_nearest_first():
+    one = ring_offsets(1)
+    assert sorted(one) == sorted((i, j) for i in (-1, 0, 1) for j in (-1, 0, 1) if (i, j) != (0, 0))
+    assert one[:4] == [(0, -1), (1, 0), (0, 1), (-1, 0)]  # the four edge neighbours before the corners
+    two = ring_offsets(2)
+    assert len(two) == 24 and two[:8] == one  # ring 2 after ring 1
+    assert all(max(abs(i), abs(j)) == 2 for i, j in two[8:])
+
+
+def _state(pos, lost, wh=(640, 480), crop=100, scale=1.0):
+    st = SequenceState.__new__(SequenceState)
+    st.image_wh, st.pos, st.lost_frames = wh, np.asarray(pos, dtype=np.float64), lost
+    st.crop_size, st.target_scale = crop, scale
+    return st
+
+
+def test_ring_candidates_walk_the_rings_one_batch_per_lost_frame():
+    st = _state((320, 240), lost=5)
+    first = ring_candidates(st, 2, redetect_after=5)
+    assert [tuple(c) for c in first] == [(320, 140), (420, 240)]  # one side (100 px) above, then right
+    st.lost_frames = 6
+    assert [tuple(c) for c in ring_candidates(st, 2, redetect_after=5)] == [(320, 340), (220, 240)]
+    # over enough lost frames every tile of the frame is visited once, then the walk starts again
+    seen = []
+    for lost in range(5, 5 + 34):
+        st.lost_frames = lost
+        seen += [tuple(c) for c in ring_candidates(st, 2, redetect_after=5)]
+    tiles = {(320 + 100 * i, 240 + 100 * j) for i, j in ring_offsets(7)
+             if 0 <= 320 + 100 * i < 640 and 0 <= 240 + 100 * j < 480}
+    assert set(seen) == tiles and len(tiles) == 34  # 7 x 5 tile centres in the frame, minus the centre
+    assert seen[len(tiles):len(tiles) + 2] == seen[:2]
+    assert ring_candidates(st, 0, redetect_after=5) == []
+
+
+def test_ring_tiles_off_the_frame_are_skipped_and_scale_with_the_search_region():
+    st = _state((10, 10), lost=5, crop=100, scale=2.0)  # a 200 px search region in a corner
+    tiles = [tuple(c) for c in ring_candidates(st, 3, redetect_after=5)]
+    assert tiles == [(210, 10), (10, 210), (210, 210)]
+
+
+def test_ring_tiles_setting_is_checked():
+    assert TrackerConfig().redetect_ring_tiles == 0  # off: the template search alone
+    assert TrackerConfig(redetect_ring_tiles=2).extensions.redetect_ring_tiles == 2
+    with pytest.raises(ConfigError, match="redetect_ring_tiles"):
+        TrackerConfig(redetect_ring_tiles=-1)
