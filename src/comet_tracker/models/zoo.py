@@ -93,13 +93,15 @@ _R50_BACKBONE_HINT = (
 )
 
 
-def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, state_file: Optional[str] = None) -> ZooEntry:
+def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, state_file: Optional[str] = None,
+                 ring_tiles: int = 0) -> ZooEntry:
     """A preset of the bundled comet-lite0 head: its tracker settings differ, the file is the same.
 
     Beyond the paper, for drone video (README "Drone video"): camera-motion compensation and
     re-detection, chosen on generated clips that serve for nothing else, and the out-of-view veto
-    (chosen on six other generated clips, ``synth --seed 900``), and the calibrated lost state of
-    ``state_file``. For speed (README "Speed"):
+    (chosen on six other generated clips, ``synth --seed 900``), ``ring_tiles`` re-detection tiles
+    around the lost position per lost frame (chosen on the five held-out training videos with
+    ``occlusion=20``), and the calibrated lost state of ``state_file``. For speed (README "Speed"):
     a ``crop`` px search crop covering ``crop / 288`` of the paper's search area of 5 target sizes,
     so the target keeps the pixel size the head was trained at and only the context shrinks (the
     backbone sees ``(crop / 288)**2`` of the paper's pixels), and ``refinement_steps`` Algorithm-2
@@ -118,6 +120,7 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
             "camera_motion_compensation": True, "redetection": True, "out_of_view_veto": True,
             "min_image_sample_size": float(crop) ** 2, "max_image_sample_size": float(crop) ** 2,
             "search_area_scale": 5.0 * crop / 288.0, "box_refinement_iter": int(refinement_steps),
+            "redetect_ring_tiles": int(ring_tiles),
         },
         state_file=state_file,
     )
@@ -129,7 +132,7 @@ ZOO: dict[str, ZooEntry] = {
         _comet_lite0(
             "comet-lite0",
             "COMET (MSAF + BAM + IoU/CLE heads) on EfficientNet-Lite0; the default, laptop-CPU model",
-            crop=192, refinement_steps=2, state_file="comet-lite0.state.json",
+            crop=192, refinement_steps=2, state_file="comet-lite0.state.json", ring_tiles=2,
         ),
         _comet_lite0(
             "comet-lite0-fast",
