@@ -56,3 +56,7 @@ def test_ring_tiles_setting_is_checked():
     assert TrackerConfig(redetect_ring_tiles=2).extensions.redetect_ring_tiles == 2
     with pytest.raises(ConfigError, match="redetect_ring_tiles"):
         TrackerConfig(redetect_ring_tiles=-1)
+    # a ring tile has no template evidence: its classifier bar is above the template candidates'
+    assert TrackerConfig().redetect_ring_min_score > TrackerConfig().redetect_min_score
+    with pytest.raises(ConfigError, match="redetect_ring_min_score"):
+        TrackerConfig(redetect_ring_min_score=1.5)

@@ -376,7 +376,8 @@ class ExtensionsConfig:
             ``redetect_tiles_per_frame`` places per lost frame, and ``redetect_ring_tiles`` more are
             search-region tiles around the lost position, nearest ring first, growing to the whole
             frame over the lost frames (each place costs one backbone pass and one classifier
-            scoring; 0 ring tiles: the template search alone). A candidate is taken only when the classifier scores it
+            scoring; 0 ring tiles: the template search alone). A ring tile, which has no template
+            evidence, needs a classifier score of at least ``redetect_ring_min_score``. A candidate is taken only when the classifier scores it
             at least ``redetect_min_score`` and, with an IoU head, the head predicts an IoU of at
             least ``redetect_min_iou`` for the target's box there (look-alikes abound in aerial
             video); the tracker then jumps to it and reports ``uncertain`` for that frame.
@@ -425,6 +426,7 @@ class ExtensionsConfig:
     redetect_after: int = 5
     redetect_tiles_per_frame: int = 2
     redetect_ring_tiles: int = 0
+    redetect_ring_min_score: float = 0.45
     redetect_min_score: float = 0.35
     redetect_min_iou: float = 0.6
     state_model: Literal["classifier", "calibrated"] = "classifier"
@@ -448,7 +450,7 @@ class ExtensionsConfig:
         _count("out_of_view_patience", self.out_of_view_patience)
         _count("redetect_tiles_per_frame", self.redetect_tiles_per_frame, minimum=1)
         _count("redetect_ring_tiles", self.redetect_ring_tiles, minimum=0)
-        for name in ("redetect_min_score", "redetect_min_iou"):
+        for name in ("redetect_min_score", "redetect_min_iou", "redetect_ring_min_score"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise ConfigError(f"{name}: expected a value in [0, 1], got {getattr(self, name)!r}")

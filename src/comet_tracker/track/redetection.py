@@ -13,7 +13,9 @@ with ``redetect_on_state``, frames the state model disbelieves) the tracker call
   regions tiled around the lost position, nearest ring first, a few more each lost frame, growing
   ring by ring to the whole frame. The template search misses a target whose look has changed while
   it was hidden (a surfer turning in the waves); the classifier on these tiles does not need the
-  template, only to be near;
+  template, only to be near. Having no template evidence, a ring tile needs the stricter classifier
+  score ``redetect_ring_min_score`` (a same-coloured look-alike of another texture scores just above
+  ``redetect_min_score``);
 * fine: at the ``redetect_tiles_per_frame`` best peaks away from the lost position and at the ring
   tiles, the tracker's own stages on a search crop (backbone, online classifier and, with a head,
   Algorithm 2), all of which must accept the candidate.
@@ -143,17 +145,20 @@ def redetect(tracker: "Tracker", img: np.ndarray) -> Optional[Found]:
     if st.redetect_template is None:
         return None
     side = float(st.crop_size * st.target_scale)
-    chosen = template_candidates(img, st, cfg.redetect_tiles_per_frame)
-    chosen += ring_candidates(st, cfg.redetect_ring_tiles, cfg.redetect_after)
+    # (centre, the classifier score it needs): a ring tile has no template evidence, so its
+    # classifier confirmation is the stricter redetect_ring_min_score
+    chosen = [(c, cfg.redetect_min_score) for c in template_candidates(img, st, cfg.redetect_tiles_per_frame)]
+    chosen += [(c, max(cfg.redetect_min_score, cfg.redetect_ring_min_score))
+               for c in ring_candidates(st, cfg.redetect_ring_tiles, cfg.redetect_after)]
     clf = st.classifier
     best: Optional[Found] = None
     tsz_crop = tuple(st.target_sz / st.target_scale)
-    for centre in chosen:
+    for centre, min_score in chosen:
         T = CropTransform((float(centre[0]), float(centre[1])), side, int(st.crop_size))
         feats = tracker.backbone.features(tracker._to_tensor(sample_crop(img, T)[None]))
         z = clf.project(clf.prepare(feats[cfg.classifier_feature]))
         loc = clf.localize(clf.scores(z, st.score_filter), tsz_crop, st.crop_size)
-        if loc.flag == "not_found" or not (loc.score >= cfg.redetect_min_score):
+        if loc.flag == "not_found" or not (loc.score >= min_score):
             continue
         pos = centre + np.asarray(loc.displacement, dtype=np.float64) * st.target_scale
         size = st.target_sz.copy()
