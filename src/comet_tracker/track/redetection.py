@@ -25,6 +25,7 @@ with ``redetect_on_state``, frames the state model disbelieves) the tracker call
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import TYPE_CHECKING, Optional
 
@@ -113,6 +114,15 @@ def ring_offsets(rings: int) -> list[tuple[int, int]]:
     return sorted(out, key=lambda o: (max(abs(o[0]), abs(o[1])), math.hypot(*o), math.atan2(o[1], o[0])))
 
 
+@functools.lru_cache(maxsize=16)
+def _ring_offset_array(rings: int) -> np.ndarray:
+    """:func:`ring_offsets` as a read-only ``(n, 2)`` array, built once per ring count: a small target in a
+    large frame has thousands of tiles, and sorting them again on every lost frame cost tens of ms."""
+    a = np.array(ring_offsets(rings), dtype=np.float64).reshape(-1, 2)
+    a.setflags(write=False)
+    return a
+
+
 def ring_candidates(st: "SequenceState", count: int, redetect_after: int) -> list[np.ndarray]:
     """The ``count`` tile centres (image px) of this lost frame: the ring tiles around the lost position
     (one search-region side apart), taken in :func:`ring_offsets` order from where the previous lost
@@ -123,9 +133,9 @@ def ring_candidates(st: "SequenceState", count: int, redetect_after: int) -> lis
     W, H = st.image_wh
     side = float(st.crop_size * st.target_scale)
     rings = max(1, int(math.ceil(max(W, H) / side)))
-    tiles = [st.pos + side * np.array(o, dtype=np.float64) for o in ring_offsets(rings)]
-    tiles = [c for c in tiles if 0.0 <= c[0] < W and 0.0 <= c[1] < H]
-    if not tiles:
+    tiles = st.pos + side * _ring_offset_array(rings)
+    tiles = tiles[(tiles[:, 0] >= 0.0) & (tiles[:, 0] < W) & (tiles[:, 1] >= 0.0) & (tiles[:, 1] < H)]
+    if len(tiles) == 0:
         return []
     start = (max(0, st.lost_frames - redetect_after) * count) % len(tiles)
     return [tiles[(start + k) % len(tiles)] for k in range(min(count, len(tiles)))]
@@ -134,8 +144,8 @@ def ring_candidates(st: "SequenceState", count: int, redetect_after: int) -> lis
 def redetect(tracker: "Tracker", img: np.ndarray) -> Optional[Found]:
     """Coarse-to-fine search of the whole frame ``img`` for ``tracker``'s lost target (module docstring).
 
-    Each coarse candidate gets a search crop through the tracker's backbone and online classifier
-    (score at least ``redetect_min_score``) and, when there is a head, Algorithm 2 from the candidate
+    Each candidate (template peak or ring tile) gets a search crop through the tracker's backbone and
+    online classifier (score at least ``redetect_min_score``, for a ring tile ``redetect_ring_min_score``) and, when there is a head, Algorithm 2 from the candidate
     (the target may have changed size while hidden), whose fitted box must have a predicted IoU of at
     least ``redetect_min_iou``. Returns the best confirmed ``(position, classifier score, size)``, or
     None. Changes no tracker state but the random generator's.
