@@ -402,13 +402,19 @@ class ModelResult:
 # --------------------------------------------------------------------------------------------------
 # the protocol
 # --------------------------------------------------------------------------------------------------
+def tracker_crop(tracker: "Tracker", box: np.ndarray, center: np.ndarray) -> CropTransform:
+    """The search crop the tracker cuts when its size estimate is ``box``'s (the scale clamped to the
+    sequence's bounds, as ``Tracker._set_scale`` does), at ``center``."""
+    scale = math.sqrt(float(box[2] * box[3]) / float(np.prod(tracker.base_target_sz)))
+    scale = float(np.clip(scale, tracker.min_scale_factor, tracker.max_scale_factor))
+    return CropTransform((float(center[0]), float(center[1])), float(tracker.crop_size * scale), int(tracker.crop_size))
+
+
 def _search_transform(tracker: "Tracker", gt: np.ndarray, rng: np.random.Generator, center_shift: float) -> CropTransform:
     """The tracker's search crop for a target of the GT's size, centred near the GT centre."""
     side_t = math.sqrt(float(gt[2] * gt[3]))
     center = gt[:2] + gt[2:] / 2.0 + rng.uniform(-1.0, 1.0, size=2) * center_shift * side_t
-    scale = math.sqrt(float(gt[2] * gt[3]) / float(np.prod(tracker.base_target_sz)))
-    scale = float(np.clip(scale, tracker.min_scale_factor, tracker.max_scale_factor))
-    return CropTransform((float(center[0]), float(center[1])), float(tracker.crop_size * scale), int(tracker.crop_size))
+    return tracker_crop(tracker, gt, center)
 
 
 def _run_frame(

@@ -34,8 +34,8 @@ from typing import TYPE_CHECKING, Any, Callable, Iterable, Optional
 import numpy as np
 import torch
 
-from ..geometry import CropTransform, sample_crop
-from .calibration import _frame_rng, select_frames
+from ..geometry import sample_crop
+from .calibration import _frame_rng, select_frames, tracker_crop
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..data.sequence import Sequence
@@ -59,13 +59,6 @@ class SizeTransferResult:
     seconds: float = 0.0
 
 
-def _search_transform_for(tracker: "Tracker", box: np.ndarray, center: np.ndarray) -> CropTransform:
-    """The tracker's crop for an estimate ``box`` (its scale follows the box's size) at ``center``."""
-    scale = math.sqrt(float(box[2] * box[3]) / float(np.prod(tracker.base_target_sz)))
-    scale = float(np.clip(scale, tracker.min_scale_factor, tracker.max_scale_factor))
-    return CropTransform((float(center[0]), float(center[1])), float(tracker.crop_size * scale), int(tracker.crop_size))
-
-
 def _frame_outputs(tracker: "Tracker", image: np.ndarray, gt: np.ndarray, rng: np.random.Generator,
                    starts: Iterable[float], repeats: int, center_shift: float) -> list[list[float]]:
     from ..track.refine import jitter_boxes, refine_boxes
@@ -80,7 +73,7 @@ def _frame_outputs(tracker: "Tracker", image: np.ndarray, gt: np.ndarray, rng: n
     for s in starts:
         wh = gt[2:] * math.exp(s / 2.0)
         start = np.concatenate([gt_center - wh / 2.0, wh])
-        T = _search_transform_for(tracker, start, crop_center)
+        T = tracker_crop(tracker, start, crop_center)
         g = np.asarray(T.box_to_crop(gt), dtype=np.float64)
         crop = tracker._to_tensor(sample_crop(image, T)[None])
         with torch.no_grad():
