@@ -25,10 +25,8 @@ def _load_sequences(ds: DatasetConfig, roots: Mapping[str, Path]) -> tuple[Optio
     from ..data import load_dataset  # the readers load on first use
 
     root = resolve_root(ds, roots)
-    try:
-        seqs = load_dataset(ds.name, root, split=ds.split, sequences=list(ds.sequences) or None, **ds.options)
-    except TypeError as exc:  # an option the reader does not take
-        raise ValueError(f"dataset {ds.data_key!r}: bad options {sorted(ds.options)}: {exc}") from None
+    # ds.options were checked against the reader's declared options when the config was made
+    seqs = load_dataset(ds.name, root, split=ds.split, sequences=list(ds.sequences) or None, **ds.options)
     if not seqs:
         raise ValueError(f"dataset {ds.data_key!r} (root {root}, split {ds.split!r}): no sequences")
     for s in seqs:
