@@ -41,6 +41,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Callable, Literal, Optional
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor
@@ -430,6 +431,14 @@ class OnlineClassifier:
         else:
             up = torch.roll(bicubic_upsample(scores, (Ho, Wo)), shifts=shift, dims=(0, 1))
         return up, self.H * self.stride / Ho
+
+    def cell_displacements(self, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """``(dy, dx)`` grids ``shape`` of each cell of the map :meth:`upsample` just returned, in cells
+        from zero displacement (multiply by its ``crop_px_per_cell`` for crop px)."""
+        Ho, Wo = shape
+        dy = np.arange(Ho, dtype=np.float64) - (Ho // 2 + self._frac[0])
+        dx = np.arange(Wo, dtype=np.float64) - (Wo // 2 + self._frac[1])
+        return np.broadcast_to(dy[:, None], shape), np.broadcast_to(dx[None, :], shape)
 
     def localize(self, scores: Tensor, target_size_crop: tuple[float, float], crop_size: int) -> Localization:
         """ATOM's ``localize_advanced`` (docs/design.md §5.4) on the upsampled map; ``target_size_crop = (w, h)`` crop px."""

@@ -382,6 +382,12 @@ class ExtensionsConfig:
             least ``redetect_min_iou`` for the target's box there (look-alikes abound in aerial
             video); the tracker then jumps to it and reports ``uncertain`` for that frame.
             ``False`` is the paper's behaviour (a local search only).
+        redetect_lookalike_check: reject a re-detection candidate that was already a separate
+            target-like object in the last confidently tracked frame (:mod:`comet_tracker.track.lookalikes`:
+            the candidate's place is mapped back with the camera's motion since; the classifier scores
+            a crop there, outside the target's box then doubled, and a peak of at least
+            ``redetect_lookalike_ratio`` of the candidate's score, within ``redetect_lookalike_radius``
+            target sizes, marks a look-alike). Costs one backbone pass per candidate about to be taken.
         state_model: where ``TrackOutput.state`` and ``score`` come from. ``"classifier"`` (ATOM):
             the classifier's flag (normal / hard negative -> tracked, uncertain, not found -> lost)
             and its peak response. ``"calibrated"``: ``score`` is the probability that the box is on
@@ -429,6 +435,9 @@ class ExtensionsConfig:
     redetect_ring_min_score: float = 0.45
     redetect_min_score: float = 0.35
     redetect_min_iou: float = 0.6
+    redetect_lookalike_check: bool = False
+    redetect_lookalike_ratio: float = 0.6
+    redetect_lookalike_radius: float = 1.5
     state_model: Literal["classifier", "calibrated"] = "classifier"
     state_weights: tuple[float, ...] = ()
     state_lost_below: float = 0.5
@@ -450,7 +459,9 @@ class ExtensionsConfig:
         _count("out_of_view_patience", self.out_of_view_patience)
         _count("redetect_tiles_per_frame", self.redetect_tiles_per_frame, minimum=1)
         _count("redetect_ring_tiles", self.redetect_ring_tiles, minimum=0)
-        for name in ("redetect_min_score", "redetect_min_iou", "redetect_ring_min_score"):
+        if not (math.isfinite(float(self.redetect_lookalike_radius)) and self.redetect_lookalike_radius > 0):
+            raise ConfigError(f"redetect_lookalike_radius: expected a positive number, got {self.redetect_lookalike_radius!r}")
+        for name in ("redetect_min_score", "redetect_min_iou", "redetect_ring_min_score", "redetect_lookalike_ratio"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise ConfigError(f"{name}: expected a value in [0, 1], got {getattr(self, name)!r}")

@@ -35,6 +35,7 @@ import numpy as np
 from ..geometry import CropTransform, sample_crop
 from .box_update import predicted_iou
 from .boxes import clamp_position
+from .lookalikes import was_there_before
 
 if TYPE_CHECKING:  # pragma: no cover
     from .sequence_state import SequenceState
@@ -147,7 +148,8 @@ def redetect(tracker: "Tracker", img: np.ndarray) -> Optional[Found]:
     Each candidate (template peak or ring tile) gets a search crop through the tracker's backbone and
     online classifier (score at least ``redetect_min_score``, for a ring tile ``redetect_ring_min_score``) and, when there is a head, Algorithm 2 from the candidate
     (the target may have changed size while hidden), whose fitted box must have a predicted IoU of at
-    least ``redetect_min_iou``. Returns the best confirmed ``(position, classifier score, size)``, or
+    least ``redetect_min_iou``. Returns the best confirmed ``(position, classifier score, size)`` (with
+    ``redetect_lookalike_check``, the best one that was not a look-alike beside the target), or
     None. Changes no tracker state but the random generator's.
     """
     st = tracker.state
@@ -161,7 +163,7 @@ def redetect(tracker: "Tracker", img: np.ndarray) -> Optional[Found]:
     chosen += [(c, max(cfg.redetect_min_score, cfg.redetect_ring_min_score))
                for c in ring_candidates(st, cfg.redetect_ring_tiles, cfg.redetect_after)]
     clf = st.classifier
-    best: Optional[Found] = None
+    confirmed: list[Found] = []
     tsz_crop = tuple(st.target_sz / st.target_scale)
     for centre, min_score in chosen:
         T = CropTransform((float(centre[0]), float(centre[1])), side, int(st.crop_size))
@@ -179,9 +181,13 @@ def redetect(tracker: "Tracker", img: np.ndarray) -> Optional[Found]:
             if box is None or predicted_iou(result.score) < cfg.redetect_min_iou:
                 continue
             pos, size = box[:2] + box[2:] / 2.0, np.maximum(box[2:], 1.0)
-        if best is None or loc.score > best[1]:
-            best = (clamp_position(st, pos), float(loc.score), size)
-    return best
+        confirmed.append((clamp_position(st, pos), float(loc.score), size))
+    confirmed.sort(key=lambda c: -c[1])
+    for found in confirmed:
+        # the best candidate that was not already a separate object beside the target (lookalikes)
+        if not (cfg.redetect_lookalike_check and was_there_before(tracker, found[0], found[1])):
+            return found
+    return None
 
 
 def jump_to(tracker: "Tracker", found: Found) -> float:

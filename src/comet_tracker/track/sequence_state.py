@@ -18,6 +18,7 @@ from torch import Tensor
 from ..geometry import CropTransform
 from .camera_motion import CameraMotionEstimator, MotionEstimate
 from .classifier import OnlineClassifier
+from .lookalikes import LastSeen
 from .state_model import StateEvidence
 
 __all__ = ["SequenceState"]
@@ -61,6 +62,7 @@ class SequenceState:
     velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))  # image px / frame (lost_motion_model)
     lost_frames: int = 0  # consecutive frames the target has not been found
     held_box: Optional[np.ndarray] = None  # the box reported while the target is lost
+    last_seen: Optional[LastSeen] = None  # the last confidently tracked frame (redetect_lookalike_check)
 
     def search_transform(self) -> CropTransform:
         """This frame's search crop: centred on ``pos``, ``crop_size x target_scale`` image px, resized to ``crop_size``."""

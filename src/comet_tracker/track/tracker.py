@@ -47,8 +47,8 @@ layers, the shared backbone runners, the head's test-stream runtime), :mod:`.sch
 counts, the worker threads and the queue of classifier updates), :mod:`.timing` (``StageTimings``),
 :mod:`.boxes` (the init box, the position bounds, the reported box), :mod:`.box_update` (from
 Algorithm 2's result to the new box: its settings, the predicted IoU, the scale-drift safeguards),
-:mod:`.target_motion` (camera motion, the out-of-view veto, lost-target motion) and
-:mod:`.redetection` (the whole-frame search for a lost target).
+:mod:`.target_motion` (camera motion, the out-of-view veto, lost-target motion), :mod:`.redetection`
+(the whole-frame search for a lost target) and :mod:`.lookalikes` (its look-alike check).
 
 One continuous box convention everywhere (``geometry.CropTransform``): the crop is centred exactly
 on the target centre ``x + w/2``; there is no ``(w-1)/2`` and no integer rounding of positions.
@@ -78,6 +78,7 @@ from .classifier import Localization, OnlineClassifier
 from .config import TrackerConfig, round_crop_size
 from .frame_evidence import calibrated_state, frame_evidence
 from .loading import backbone_runner, check_overrides, head_test_stream, load_model
+from .lookalikes import first_sight, update_last_seen
 from .redetection import RECENT_TEMPLATE_EVERY, grey_patch, jump_to, redetect
 from .refine import RefineResult, jitter_boxes, refine_boxes
 from .scheduling import StageScheduler, UpdateArgs, default_backbone_threads, frame_threads, torch_threads
@@ -364,7 +365,7 @@ class Tracker:
             base_target_sz=base_target_sz, crop_size=crop_size, min_scale_factor=min_scale_factor,
             max_scale_factor=max_scale_factor, state_evidence=evidence,
             redetect_template=first_patch if cfg.redetection else None, motion_estimator=estimator,
-        )
+            last_seen=first_sight(cfg, img, pos, target_sz, target_scale))
 
     def _closed_form_head(self, modulation: Any) -> Any:
         """The head's closed-form refinement predictor for this sequence, or None (autograd)."""
@@ -539,13 +540,14 @@ class Tracker:
         """Step 6: the box, score and state to report. A lost target's box is held while its search region
         moves on (``target_motion.motion_update``); after ``redetect_after`` lost frames (and once the
         out-of-view patience is over) the whole frame is searched (:mod:`.redetection`). A confidently
-        tracked frame refreshes re-detection's recent template now and then."""
-        cfg = self.config
-        st = self.state
+        tracked frame is kept for the look-alike check and refreshes the recent template now and then."""
+        cfg, st = self.config, self.state
         flag, loc = f.flag, f.loc
         f.score = float(loc.score) if math.isfinite(loc.score) else 0.0
         f.box = motion_update(st, cfg, flag, f.pos_before)
         f.state = STATE_OF_FLAG[flag]
+        confident = f.state == "tracked" and f.score >= cfg.redetect_min_score and f.believed
+        update_last_seen(st, f.img, confident)  # before re-detection, whose look-alike check maps back
         if flag != "not_found":
             st.virtual_pos = None
         if (flag == "not_found" and cfg.redetection and st.lost_frames >= cfg.redetect_after
@@ -556,8 +558,7 @@ class Tracker:
                 f.score = jump_to(self, found)
                 f.box, f.state = output_box(st), "uncertain"
                 f.redetected = True
-        elif (cfg.redetection and f.state == "tracked" and f.score >= cfg.redetect_min_score and f.believed
-              and st.frame_num % RECENT_TEMPLATE_EVERY == 0):
+        elif cfg.redetection and confident and st.frame_num % RECENT_TEMPLATE_EVERY == 0:
             st.recent_template = grey_patch(f.img, f.box)
         st.last_score = f.score
         if flag == "not_found":
