@@ -15,7 +15,9 @@ search crop there with the classifier: if a target-like peak (at least ``redetec
 of the candidate's own score, and at least ``redetect_min_score``) lies within
 ``redetect_lookalike_radius`` target sizes of that place, and outside the target's own box then
 (doubled, so the target's peak is never taken for a look-alike), the candidate is an object that
-existed beside the target: it is rejected.
+existed beside the target: it is rejected. A refused look-alike is remembered (its place, moved with the
+camera) until the target is confidently tracked again, so that the same object is refused on later
+lost frames without a second look back, however far the camera has moved since the kept frame.
 
 Cost: a copy of each confidently tracked frame (well under a millisecond at 1280x720) and one
 backbone pass per candidate that is about to be accepted; nothing on frames where re-detection does
@@ -51,9 +53,11 @@ def compose_motion(later: np.ndarray, earlier: np.ndarray) -> np.ndarray:
 
 def invert_motion(matrix: np.ndarray) -> Optional[np.ndarray]:
     """The inverse of a 2x3 affine map, or None when it is singular or not finite."""
+    if not np.all(np.isfinite(matrix)):
+        return None
     A = matrix[:, :2]
     det = float(np.linalg.det(A))
-    if not math.isfinite(det) or abs(det) < 1e-9:
+    if abs(det) < 1e-9:
         return None
     Ai = np.linalg.inv(A)
     return np.concatenate([Ai, (-Ai @ matrix[:, 2])[:, None]], axis=1)
@@ -62,13 +66,15 @@ def invert_motion(matrix: np.ndarray) -> Optional[np.ndarray]:
 @dataclass(eq=False)
 class LastSeen:
     """The last confidently tracked frame: its pixels, the target's centre, size and crop scale then,
-    and ``to_now``, the camera's motion from that frame to the current one (2x3 affine)."""
+    ``to_now``, the camera's motion from that frame to the current one (2x3 affine), and the places
+    (current frame) of the look-alikes refused since."""
 
     image: Optional[np.ndarray] = None
     pos: np.ndarray = None  # type: ignore[assignment]
     target_sz: np.ndarray = None  # type: ignore[assignment]
     target_scale: float = 1.0
     to_now: np.ndarray = None  # type: ignore[assignment]
+    refused: Optional[np.ndarray] = None  # (n, 2) image px, this frame
 
     def remember(self, img: np.ndarray, pos: np.ndarray, target_sz: np.ndarray, target_scale: float) -> None:
         """Keep ``img`` (copied into a buffer reused between frames: the caller may reuse its array) as
@@ -79,11 +85,26 @@ class LastSeen:
         self.pos, self.target_sz = np.array(pos, dtype=np.float64), np.array(target_sz, dtype=np.float64)
         self.target_scale = float(target_scale)
         self.to_now = _IDENTITY.copy()
+        self.refused = None
 
     def follow(self, motion: Optional[MotionEstimate]) -> None:
         """Compose this frame's camera motion (None: not measured or not trusted, taken as none)."""
         if self.image is not None and motion is not None:
             self.to_now = compose_motion(motion.matrix, self.to_now)
+            if self.refused is not None:
+                self.refused = self.refused @ motion.matrix[:, :2].T + motion.matrix[:, 2]
+
+    def refuse(self, pos: np.ndarray, side: float) -> bool:
+        """Whether ``pos`` is within ``side`` px of a look-alike refused before (its place then moves to
+        ``pos``: the same object, moved)."""
+        if self.refused is None:
+            return False
+        d = np.hypot(*(self.refused - pos).T)
+        k = int(np.argmin(d))
+        if d[k] > side:
+            return False
+        self.refused[k] = pos
+        return True
 
 
 def first_sight(cfg: TrackerConfig, img: np.ndarray, pos: np.ndarray, target_sz: np.ndarray,
@@ -115,11 +136,14 @@ def was_there_before(tracker: "Tracker", pos: np.ndarray, score: float) -> bool:
     seen = st.last_seen
     if seen is None or seen.image is None:
         return False
+    pos = np.asarray(pos, dtype=np.float64)
+    side = math.sqrt(float(np.prod(seen.target_sz)))
+    if seen.refuse(pos, side):
+        return True
     back = invert_motion(seen.to_now)
     if back is None:
         return False
-    then = back[:, :2] @ np.asarray(pos, dtype=np.float64) + back[:, 2]
-    side = math.sqrt(float(np.prod(seen.target_sz)))
+    then = back[:, :2] @ pos + back[:, 2]
     T = CropTransform((float(then[0]), float(then[1])), float(st.crop_size * seen.target_scale), int(st.crop_size))
     clf = st.classifier
     with torch.no_grad():
@@ -136,4 +160,7 @@ def was_there_before(tracker: "Tracker", pos: np.ndarray, score: float) -> bool:
     if not zone.any():
         return False
     bar = max(float(cfg.redetect_min_score), float(cfg.redetect_lookalike_ratio) * float(score))
-    return float(up.numpy()[zone].max()) >= bar
+    if float(up.numpy()[zone].max()) < bar:
+        return False
+    seen.refused = pos[None].copy() if seen.refused is None else np.vstack([seen.refused, pos])
+    return True
