@@ -20,7 +20,9 @@ with ``redetect_on_state``, frames the state model disbelieves) the tracker call
   tiles, the tracker's own stages on a search crop (backbone, online classifier and, with a head,
   Algorithm 2), all of which must accept the candidate.
 
-:func:`jump_to` then moves the tracker there. The templates are grey patches of frames
+With ``redetect_lookalike_check`` the confirmed candidates are tried best first and one that was a
+separate object beside the target in the last confidently tracked frame is refused
+(:mod:`comet_tracker.track.lookalikes`). :func:`jump_to` then moves the tracker there. The templates are grey patches of frames
 (:func:`grey_patch`), kept in the tracker's ``SequenceState`` (``redetect_template``, ``recent_template``).
 """
 from __future__ import annotations
