@@ -160,7 +160,7 @@ def was_there_before(tracker: "Tracker", pos: np.ndarray, score: float) -> bool:
     if not zone.any():
         return False
     bar = max(float(cfg.redetect_min_score), float(cfg.redetect_lookalike_ratio) * float(score))
-    if float(up.numpy()[zone].max()) < bar:
+    if float(up.detach().cpu().numpy()[zone].max()) < bar:
         return False
     seen.refused = pos[None].copy() if seen.refused is None else np.vstack([seen.refused, pos])
     return True

@@ -152,7 +152,8 @@ def redetect(tracker: "Tracker", img: np.ndarray) -> Optional[Found]:
     (the target may have changed size while hidden), whose fitted box must have a predicted IoU of at
     least ``redetect_min_iou``. Returns the best confirmed ``(position, classifier score, size)`` (with
     ``redetect_lookalike_check``, the best one that was not a look-alike beside the target), or
-    None. Changes no tracker state but the random generator's.
+    None. Changes no tracker state but the random generator's (and the look-alike check's list of
+    refused look-alikes).
     """
     st = tracker.state
     cfg = tracker.config
