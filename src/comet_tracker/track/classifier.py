@@ -435,17 +435,21 @@ class OnlineClassifier:
     def cell_displacements(self, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
         """``(dy, dx)`` grids ``shape`` of each cell of the map :meth:`upsample` just returned, in cells
         from zero displacement (multiply by its ``crop_px_per_cell`` for crop px)."""
-        Ho, Wo = shape
-        dy = np.arange(Ho, dtype=np.float64) - (Ho // 2 + self._frac[0])
-        dx = np.arange(Wo, dtype=np.float64) - (Wo // 2 + self._frac[1])
+        cy, cx = self._zero_cell(shape)
+        dy = np.arange(shape[0], dtype=np.float64) - cy
+        dx = np.arange(shape[1], dtype=np.float64) - cx
         return np.broadcast_to(dy[:, None], shape), np.broadcast_to(dx[None, :], shape)
+
+    def _zero_cell(self, shape: tuple[int, int]) -> tuple[float, float]:
+        """``(row, column)`` of zero displacement in the map :meth:`upsample` just returned (``shape``)."""
+        return shape[0] // 2 + self._frac[0], shape[1] // 2 + self._frac[1]
 
     def localize(self, scores: Tensor, target_size_crop: tuple[float, float], crop_size: int) -> Localization:
         """ATOM's ``localize_advanced`` (docs/design.md §5.4) on the upsampled map; ``target_size_crop = (w, h)`` crop px."""
         cfg = self.cfg
         up, px = self.upsample(scores, crop_size)
         Ho, Wo = up.shape
-        cy, cx = Ho // 2 + self._frac[0], Wo // 2 + self._frac[1]
+        cy, cx = self._zero_cell((Ho, Wo))
 
         def peak(m: Tensor) -> tuple[float, int, int]:
             idx = int(torch.argmax(m))

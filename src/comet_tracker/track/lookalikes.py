@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from ..geometry import CropTransform, sample_crop
-from .camera_motion import MotionEstimate
+from .camera_motion import MotionEstimate, apply_motion
 from .config import TrackerConfig
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -47,8 +47,7 @@ _IDENTITY = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 def compose_motion(later: np.ndarray, earlier: np.ndarray) -> np.ndarray:
     """The 2x3 affine map ``x -> later(earlier(x))``."""
-    A = later[:, :2] @ earlier[:, :2]
-    return np.concatenate([A, (later[:, :2] @ earlier[:, 2] + later[:, 2])[:, None]], axis=1)
+    return np.concatenate([later[:, :2] @ earlier[:, :2], apply_motion(later, earlier[:, 2])[:, None]], axis=1)
 
 
 def invert_motion(matrix: np.ndarray) -> Optional[np.ndarray]:
@@ -92,7 +91,7 @@ class LastSeen:
         if self.image is not None and motion is not None:
             self.to_now = compose_motion(motion.matrix, self.to_now)
             if self.refused is not None:
-                self.refused = self.refused @ motion.matrix[:, :2].T + motion.matrix[:, 2]
+                self.refused = apply_motion(motion.matrix, self.refused)
 
     def refuse(self, pos: np.ndarray, side: float) -> bool:
         """Whether ``pos`` is within ``side`` px of a look-alike refused before (its place then moves to
@@ -143,7 +142,7 @@ def was_there_before(tracker: "Tracker", pos: np.ndarray, score: float) -> bool:
     back = invert_motion(seen.to_now)
     if back is None:
         return False
-    then = back[:, :2] @ pos + back[:, 2]
+    then = apply_motion(back, pos)
     T = CropTransform((float(then[0]), float(then[1])), float(st.crop_size * seen.target_scale), int(st.crop_size))
     clf = st.classifier
     with torch.no_grad():
@@ -151,11 +150,10 @@ def was_there_before(tracker: "Tracker", pos: np.ndarray, score: float) -> bool:
         up, px = clf.upsample(clf.scores(clf.project(clf.prepare(feats[cfg.classifier_feature])), st.score_filter),
                               st.crop_size)
     dy, dx = clf.cell_displacements(up.shape)
-    # image px of every cell in that frame
-    gx = then[0] + dx * px * seen.target_scale
-    gy = then[1] + dy * px * seen.target_scale
-    near_place = np.hypot(gx - then[0], gy - then[1]) <= cfg.redetect_lookalike_radius * side
-    off_target = (np.abs(gx - seen.pos[0]) > seen.target_sz[0]) | (np.abs(gy - seen.pos[1]) > seen.target_sz[1])
+    ox, oy = dx * (px * seen.target_scale), dy * (px * seen.target_scale)  # each cell from ``then``, image px
+    near_place = np.hypot(ox, oy) <= cfg.redetect_lookalike_radius * side
+    off_target = ((np.abs(then[0] + ox - seen.pos[0]) > seen.target_sz[0])
+                  | (np.abs(then[1] + oy - seen.pos[1]) > seen.target_sz[1]))
     zone = near_place & off_target
     if not zone.any():
         return False
