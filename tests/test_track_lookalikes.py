@@ -54,11 +54,15 @@ def test_lookalike_settings_are_checked(bad):
 
 
 def _clip(n: int = 45):
-    """A textured target tracked for 10 frames, hidden for 20, then back 380 px away; an identical
+    """A framed, textured target tracked for 10 frames, hidden for 20, then back 380 px away; an identical
     copy of it stands still 200 px from where it was hidden, in view all the time."""
     rng = np.random.default_rng(0)
     base = (rng.random((360, 640, 3)) * 60 + 90).astype(np.uint8)
     tex = rng.integers(0, 255, (14, 14, 3), dtype=np.uint8)
+    # a bright frame around a red core: the look must survive the coarse template search's
+    # downscaling (a texture of pixel noise alone averages out there, and which noise peak wins
+    # then depends on the CPU's SIMD rounding)
+    tex[:3] = tex[-3:] = tex[:, :3] = tex[:, -3:] = 245
     tex[3:11, 3:11] = (250, 40, 40)
     frames, where = [], []
     for i in range(n):
