@@ -249,3 +249,46 @@ def test_a_pan_that_leaves_few_corners_in_view_is_still_measured(shared_data):
     # the perturbation's own pan (vertical) plus the drone's drift of about -8 px/frame in x
     jump = shifts[23 - 18]
     assert abs(jump[1] - 217.0) < 4.0 and abs(jump[0] + 8.0) < 4.0, shifts
+
+
+def _followed_target_clip():
+    """A camera that follows a target moving 8 px/frame through the scene (it stays at x = 200 in
+    the view while the ground flows by); from frame 12 the view also slides down 25 px/frame, so the
+    target leaves through the bottom edge (wholly out in frames 19-27), holds, and slides back by
+    frame 36. Returns the frames and the target's view centres."""
+    scene = _scene(7)
+    target = np.zeros((14, 14, 3), np.uint8)
+    target[2:12, 2:12] = (250, 40, 40)
+    frames, centres = [], []
+    for t in range(44):
+        sx = 380 + 8 * t  # the target's centre in the scene (y = H)
+        s = scene.copy()
+        s[H - 7:H + 7, sx - 7:sx + 7] = target
+        off = 0 if t < 12 else 25 * (t - 11) if t < 20 else 200 if t < 28 else max(0, 200 - 25 * (t - 27))
+        frames.append(_view(s, _sim(200 - sx, -H / 2 + off)))
+        centres.append((200.0, H / 2 + off))
+    return frames, np.array(centres)
+
+
+def test_out_of_view_motion_model_brings_back_a_target_the_camera_follows():
+    """The out-of-view veto alone follows the ground, which a camera that follows its target leaves
+    behind (8 px per lost frame here); ``lost_motion_model = "out_of_view"`` adds the target's velocity
+    relative to the ground, measured while it was tracked, and finds it where it comes back."""
+    from comet_tracker.models.backbones import build_backbone
+    from comet_tracker.track.tracker import Tracker, TrackerConfig
+
+    frames, centres = _followed_target_clip()
+    wholly_out = centres[:, 1] - 7 >= H
+    backbone = build_backbone("efficientnet_lite0")
+    errors = {}
+    for model in ("none", "out_of_view"):
+        torch.manual_seed(0)
+        t = Tracker(backbone, None, TrackerConfig(use_iou_net=False, camera_motion_compensation=True,
+                                                  out_of_view_veto=True, lost_motion_model=model, seed=0))
+        t.initialize(frames[0], [centres[0, 0] - 7, centres[0, 1] - 7, 14, 14])
+        outs = [t.track(f) for f in frames[1:]]
+        assert all(o.state == "lost" for o, out in zip(outs, wholly_out[1:]) if out), (model, [o.state for o in outs])
+        errors[model] = [float(np.hypot(*(o.box[:2] + o.box[2:] / 2 - c))) for o, c in zip(outs, centres[1:])]
+        assert max(errors[model][:10]) < 5, (model, errors[model][:10])  # followed before it leaves
+    assert max(errors["out_of_view"][37:]) < 5, errors["out_of_view"]  # found where it comes back
+    assert min(errors["none"][37:]) > 50, errors["none"]  # left behind with the ground

@@ -113,3 +113,42 @@ def test_motion_config_is_checked():
         TrackerConfig(velocity_momentum=0.0)
     with pytest.raises(ConfigError, match="max_extrapolation_frames"):
         TrackerConfig(max_extrapolation_frames=-1)
+
+
+def _lost_state(pos, velocity, virtual=None):
+    from comet_tracker.track.sequence_state import SequenceState
+    from comet_tracker.track.state_model import StateEvidence
+
+    st = SequenceState(image_wh=(640, 360), gen=torch.Generator(), pos=np.asarray(pos, float),
+                       target_sz=np.array([20.0, 10.0]), target_scale=1.0, base_target_sz=np.array([20.0, 10.0]),
+                       crop_size=64, min_scale_factor=0.5, max_scale_factor=10.0,
+                       state_evidence=StateEvidence(first_area=200.0))
+    st.velocity = np.asarray(velocity, float)
+    st.virtual_pos = None if virtual is None else np.asarray(virtual, float)
+    return st
+
+
+def test_out_of_view_model_moves_a_target_that_left_the_view_and_nothing_else():
+    from comet_tracker.track.target_motion import motion_update
+
+    cfg = TrackerConfig(lost_motion_model="out_of_view")
+    # carried out of the frame's left edge (the veto set left_view and the unclamped position)
+    st = _lost_state((-6.0, 100.0), (-20.0, 5.0), virtual=(-150.0, 100.0))
+    st.left_view = st.vetoing = True
+    motion_update(st, cfg, "not_found", st.pos.copy())
+    np.testing.assert_allclose(st.virtual_pos, (-170.0, 105.0))  # beyond the edge, moved by the velocity
+    np.testing.assert_allclose(st.pos, (-6.0, 105.0))  # the search centre is the clamped one
+    # the view came back (veto over, position in view again): still lost, still moving
+    st.vetoing, st.virtual_pos, st.pos = False, None, np.array([300.0, 100.0])
+    motion_update(st, cfg, "not_found", st.pos.copy())
+    np.testing.assert_allclose(st.pos, (280.0, 105.0))
+    assert st.virtual_pos is None
+    # found again: the next loss (an occlusion, no veto) leaves the search region where it was
+    motion_update(st, cfg, "normal", st.pos.copy())
+    assert not st.left_view
+    motion_update(st, cfg, "not_found", st.pos.copy())
+    np.testing.assert_allclose(st.pos, (280.0, 105.0))
+    # constant_velocity moves an occluded target's region too
+    occluded = _lost_state((300.0, 100.0), (-20.0, 5.0))
+    motion_update(occluded, TrackerConfig(lost_motion_model="constant_velocity"), "not_found", occluded.pos.copy())
+    np.testing.assert_allclose(occluded.pos, (280.0, 105.0))

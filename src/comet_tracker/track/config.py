@@ -351,8 +351,12 @@ class ExtensionsConfig:
             it stays where the target was last found, so a target that keeps moving behind an
             occluder leaves the region and is not found again. ``"constant_velocity"``: the region
             keeps moving at the target's recent velocity in the image (camera motion included), for
-            at most ``max_extrapolation_frames`` lost frames. The reported box stays the last one
-            found either way (state ``"lost"``).
+            at most ``max_extrapolation_frames`` lost frames. ``"out_of_view"``: the same, but only on
+            the frames the out-of-view veto holds (the camera carried the target out of the frame), for
+            as long as it holds; an occluded target's region stays put. With camera-motion
+            compensation the velocity is the target's motion relative to the background, which is
+            what carries a target that the camera follows back into view. The reported box stays
+            the last one found either way (state ``"lost"``).
         velocity_momentum: weight of the newest displacement in the velocity's running average
             (only frames flagged normal or hard-negative, after a tracked frame, update it).
         max_extrapolation_frames: lost frames over which the search region keeps moving.
@@ -418,7 +422,7 @@ class ExtensionsConfig:
     max_aspect_change: float = 0.0
     size_update_margin: float = 0.0
     # -- occlusion handling (beyond the paper)
-    lost_motion_model: Literal["none", "constant_velocity"] = "none"
+    lost_motion_model: Literal["none", "constant_velocity", "out_of_view"] = "none"
     velocity_momentum: float = 0.2
     max_extrapolation_frames: int = 15
     # -- drone video: camera motion and re-detection (beyond the paper)
@@ -447,8 +451,9 @@ class ExtensionsConfig:
 
     def __post_init__(self) -> None:
         _count("filter_update_delay", self.filter_update_delay)
-        if self.lost_motion_model not in ("none", "constant_velocity"):
-            raise ConfigError(f"lost_motion_model: expected 'none' or 'constant_velocity', got {self.lost_motion_model!r}")
+        if self.lost_motion_model not in ("none", "constant_velocity", "out_of_view"):
+            raise ConfigError("lost_motion_model: expected 'none', 'constant_velocity' or 'out_of_view', "
+                              f"got {self.lost_motion_model!r}")
         if not (0.0 < self.velocity_momentum <= 1.0):
             raise ConfigError(f"velocity_momentum: expected a value in (0, 1], got {self.velocity_momentum!r}")
         _count("max_extrapolation_frames", self.max_extrapolation_frames)

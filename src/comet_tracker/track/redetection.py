@@ -203,4 +203,5 @@ def jump_to(tracker: "Tracker", found: Found) -> float:
     st.lost_frames = 0
     st.held_box = None
     st.virtual_pos = None
+    st.left_view = False
     return float(score)

@@ -58,6 +58,7 @@ class SequenceState:
     state_features: Optional[np.ndarray] = None  # the last frame's STATE_FEATURES (None before frame 2)
     disbelieved: int = 0  # consecutive frames found by the classifier but called lost by the state model
     vetoing: bool = False  # the out-of-view veto holds (the target was carried out of view while tracked)
+    left_view: bool = False  # this loss began with the veto (lost_motion_model 'out_of_view'); reset when found
     last_score: float = 1.0  # the last frame's classifier score
     velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))  # image px / frame (lost_motion_model)
     lost_frames: int = 0  # consecutive frames the target has not been found

@@ -7,8 +7,10 @@ Two motions, both beyond the paper and both off in ``TrackerConfig``:
   measures, and tells whether that motion carried a tracked target wholly out of view
   (``out_of_view_veto``: the frame is then not_found, whatever the classifier says);
 * the target's own (``lost_motion_model``): :func:`motion_update` keeps a running velocity from
-  tracked-to-tracked steps and, while the target is lost, moves the search region along it while
-  the reported box stays the last one found.
+  tracked-to-tracked steps (relative to the background when the camera's motion is compensated:
+  the step is measured from the compensated position) and, while the target is lost (or, with
+  ``"out_of_view"``, only while the veto holds), moves the search region along it, beyond the frame
+  edge too, while the reported box stays the last one found.
 
 Both act on the tracker's :class:`~comet_tracker.track.sequence_state.SequenceState` and nothing else.
 """
@@ -26,7 +28,7 @@ from .state_model import outside_share
 if TYPE_CHECKING:  # pragma: no cover
     from .sequence_state import SequenceState
 
-__all__ = ["expected_target", "compensate_camera_motion", "motion_update"]
+__all__ = ["expected_target", "compensate_camera_motion", "extrapolates", "motion_update"]
 
 
 def compensate_camera_motion(st: "SequenceState", img: np.ndarray, centre: np.ndarray) -> np.ndarray:
@@ -69,7 +71,18 @@ def expected_target(st: "SequenceState", cfg: TrackerConfig, img: np.ndarray) ->
     st.vetoing = out_of_view
     if out_of_view:
         st.virtual_pos = predicted_centre.copy()
+        st.left_view = True
     return predicted_box, out_of_view
+
+
+def extrapolates(st: "SequenceState", cfg: TrackerConfig) -> bool:
+    """Whether this lost frame moves the search region along the target's velocity (``lost_motion_model``):
+    ``"constant_velocity"`` on any of the first ``max_extrapolation_frames`` lost frames,
+    ``"out_of_view"`` on every lost frame of a loss that began with the out-of-view veto (the camera
+    carried the tracked target out of the frame), until the target is found again."""
+    if cfg.lost_motion_model == "constant_velocity":
+        return st.lost_frames <= cfg.max_extrapolation_frames
+    return cfg.lost_motion_model == "out_of_view" and st.left_view
 
 
 def motion_update(st: "SequenceState", cfg: TrackerConfig, flag: str, pos_before: np.ndarray) -> np.ndarray:
@@ -80,8 +93,14 @@ def motion_update(st: "SequenceState", cfg: TrackerConfig, flag: str, pos_before
         if st.held_box is None:
             st.held_box = output_box(st)
         st.lost_frames += 1
-        if cfg.lost_motion_model == "constant_velocity" and st.lost_frames <= cfg.max_extrapolation_frames:
-            st.pos = clamp_position(st, st.pos + st.velocity)
+        if extrapolates(st, cfg):
+            if cfg.lost_motion_model == "out_of_view":
+                # the target may be beyond the frame edge: its unclamped position is the one that moves
+                moved = (st.virtual_pos if st.virtual_pos is not None else st.pos) + st.velocity
+                st.pos = clamp_position(st, moved)
+                st.virtual_pos = None if np.array_equal(moved, st.pos) else moved
+            else:
+                st.pos = clamp_position(st, st.pos + st.velocity)
         return st.held_box.copy()
     if flag in ("normal", "hard_negative") and st.lost_frames == 0:
         # a re-detection jump after a loss is not motion, so only tracked-to-tracked steps count
@@ -89,4 +108,5 @@ def motion_update(st: "SequenceState", cfg: TrackerConfig, flag: str, pos_before
         st.velocity = (1.0 - m) * st.velocity + m * (st.pos - pos_before)
     st.lost_frames = 0
     st.held_box = None
+    st.left_view = False
     return output_box(st)
