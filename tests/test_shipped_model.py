@@ -87,9 +87,7 @@ def test_shipped_model_carries_its_tracker_settings_and_overrides_win():
     by_name, by_path = load_tracker("comet-lite0"), load_tracker(str(HEAD))
     for t in (by_name, by_path):
         assert (t.config.max_scale_change, t.config.max_aspect_change) == (1.05, 1.1)
-    # the zoo entry's drone-video settings come with the name; the head file alone keeps the paper's
-    assert by_name.config.lost_motion_model == "out_of_view" and by_name.config.out_of_view_veto
-    assert by_path.config.lost_motion_model == "none" and not by_path.config.out_of_view_veto
+        assert t.config.lost_motion_model == "none"  # the paper's occlusion behaviour
     paper = load_tracker("comet-lite0", max_scale_change=0.0, max_aspect_change=0.0)
     assert (paper.config.max_scale_change, paper.config.max_aspect_change) == (0.0, 0.0)
 

@@ -99,9 +99,7 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
 
     Beyond the paper, for drone video (README "Drone video"): camera-motion compensation and
     re-detection, chosen on generated clips that serve for nothing else, and the out-of-view veto
-    (chosen on six other generated clips, ``synth --seed 900``) with the ``"out_of_view"`` motion model
-    (a target the camera carried out of view moves on at its velocity relative to the ground; chosen
-    on those clips and the five held-out training videos), ``ring_tiles`` re-detection tiles
+    (chosen on six other generated clips, ``synth --seed 900``), ``ring_tiles`` re-detection tiles
     around the lost position per lost frame (chosen on the five held-out training videos with
     ``occlusion=20``), and the calibrated lost state of ``state_file``. For speed (README "Speed"):
     a ``crop`` px search crop covering ``crop / 288`` of the paper's search area of 5 target sizes,
@@ -120,7 +118,6 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
         training_data="see the model card (comet-lite0.json beside the weights)",
         tracker={
             "camera_motion_compensation": True, "redetection": True, "out_of_view_veto": True,
-            "lost_motion_model": "out_of_view",
             "min_image_sample_size": float(crop) ** 2, "max_image_sample_size": float(crop) ** 2,
             "search_area_scale": 5.0 * crop / 288.0, "box_refinement_iter": int(refinement_steps),
             "redetect_ring_tiles": int(ring_tiles),
