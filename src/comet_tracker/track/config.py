@@ -351,9 +351,9 @@ class ExtensionsConfig:
             it stays where the target was last found, so a target that keeps moving behind an
             occluder leaves the region and is not found again. ``"constant_velocity"``: the region
             keeps moving at the target's recent velocity in the image (camera motion included), for
-            at most ``max_extrapolation_frames`` lost frames. ``"out_of_view"``: the same, but only on
-            the frames the out-of-view veto holds (the camera carried the target out of the frame), for
-            as long as it holds; an occluded target's region stays put. With camera-motion
+            at most ``max_extrapolation_frames`` lost frames. ``"out_of_view"``: the same, but only in a
+            loss that began with the out-of-view veto (the camera carried the target out of the frame),
+            on every lost frame until the target is found; an occluded target's region stays put. With camera-motion
             compensation the velocity is the target's motion relative to the background, which is
             what carries a target that the camera follows back into view. The reported box stays
             the last one found either way (state ``"lost"``).

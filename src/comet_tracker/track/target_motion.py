@@ -9,7 +9,7 @@ Two motions, both beyond the paper and both off in ``TrackerConfig``:
 * the target's own (``lost_motion_model``): :func:`motion_update` keeps a running velocity from
   tracked-to-tracked steps (relative to the background when the camera's motion is compensated:
   the step is measured from the compensated position) and, while the target is lost (or, with
-  ``"out_of_view"``, only while the veto holds), moves the search region along it, beyond the frame
+  ``"out_of_view"``, only in a loss that began with the veto), moves the search region along it, beyond the frame
   edge too, while the reported box stays the last one found.
 
 Both act on the tracker's :class:`~comet_tracker.track.sequence_state.SequenceState` and nothing else.
