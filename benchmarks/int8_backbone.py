@@ -5,7 +5,8 @@ ONNX Runtime's static QDQ quantiser (int8 weights per channel, uint8 activations
 search-sized crops of training videos (``../shared/data/train_crops``, videos that no validation set
 uses), and timed against the float model on the same crops, with 1 and 2 intra-op threads. Fidelity
 is the cosine of each feature map (block3, block4) against the float model's. This measures the lever;
-the tracker does not ship an int8 backbone (its tracking accuracy is unmeasured).
+the tracker does not ship an int8 backbone (README "Speed" has its tracking accuracy, measured with
+a swapped model).
 
     python benchmarks/int8_backbone.py [--size 192] [--data ../shared/data/train_crops]
 """
