@@ -31,6 +31,13 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = ["expected_target", "compensate_camera_motion", "extrapolates", "motion_update"]
 
 
+def _move_search_centre(st: "SequenceState", centre: np.ndarray) -> None:
+    """Put the search centre at ``centre``, clamped to the image's margins; a lost target whose
+    ``centre`` lies beyond them keeps that unclamped place (``virtual_pos``), else it is cleared."""
+    st.pos = clamp_position(st, centre)
+    st.virtual_pos = centre if (st.lost_frames > 0 and not np.array_equal(centre, st.pos)) else None
+
+
 def compensate_camera_motion(st: "SequenceState", img: np.ndarray, centre: np.ndarray) -> np.ndarray:
     """Move the search centre (and a lost target's held box) with the camera (config docstring).
 
@@ -44,8 +51,7 @@ def compensate_camera_motion(st: "SequenceState", img: np.ndarray, centre: np.nd
     # While the target is lost, its position may leave the frame (a pan): it is followed
     # unclamped, so that when the view comes back the search region comes back with it.
     moved = apply_motion(est.matrix, centre)
-    st.pos = clamp_position(st, moved)
-    st.virtual_pos = moved if (st.lost_frames > 0 and not np.array_equal(moved, st.pos)) else None
+    _move_search_centre(st, moved)
     if st.held_box is not None:
         c = apply_motion(est.matrix, st.held_box[:2] + st.held_box[2:] / 2.0)
         st.held_box = clamp_to_image(np.concatenate([c - st.held_box[2:] / 2.0, st.held_box[2:]]), *st.image_wh)
@@ -96,9 +102,7 @@ def motion_update(st: "SequenceState", cfg: TrackerConfig, flag: str, pos_before
         if extrapolates(st, cfg):
             if cfg.lost_motion_model == "out_of_view":
                 # the target may be beyond the frame edge: its unclamped position is the one that moves
-                moved = (st.virtual_pos if st.virtual_pos is not None else st.pos) + st.velocity
-                st.pos = clamp_position(st, moved)
-                st.virtual_pos = None if np.array_equal(moved, st.pos) else moved
+                _move_search_centre(st, (st.virtual_pos if st.virtual_pos is not None else st.pos) + st.velocity)
             else:
                 st.pos = clamp_position(st, st.pos + st.velocity)
         return st.held_box.copy()
