@@ -16,6 +16,11 @@ backbone is frozen, so nothing is lost by running it outside autograd.
 * ``backend="auto"`` uses ONNX Runtime when it imports, the export succeeds and the exported graph
   reproduces the torch outputs on a probe input; otherwise it logs a warning and runs the torch
   module. ``"onnx"`` makes any of those failures an error; ``"torch"`` never exports.
+* ``precision="int8"`` quantises the exported graph with the bundled activation ranges
+  (:mod:`~comet_tracker.models.backbone_int8`; about 0.8x the float model's CPU time). Its features
+  differ from float by design, so its probe check is a cosine bound instead; if int8 cannot be built
+  (no ranges for this backbone or these weights, another graph, no quantiser, a failed check) the
+  runner logs a warning and keeps the float graph (:attr:`BackboneRunner.precision` says which runs).
 
 The exporter is torch's TorchScript-based one (``dynamo=False``, deprecated since torch 2.9 but
 present in 2.13): it needs no extra package and works offline. The ``torch.export``-based default
@@ -55,6 +60,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 Backend = Literal["auto", "onnx", "torch"]
+Precision = Literal["float32", "int8"]
 _OPSET = 17
 _FORMAT_VERSION = "1"  # bump when the exported graph's layout changes, to invalidate disk caches
 _VERIFY_TOL = 1e-3  # probe tolerance relative to max(1, |output|): real differences are ~1e-5
@@ -258,6 +264,7 @@ class BackboneRunner:
             life of the session, so one call on the tracker's ~30 augmented first-frame crops would
             pin ~600 MB for good; chunks of 2 pin ~25 MB for a few percent more initialisation time.
             Outputs are identical (every image is computed independently).
+        precision: ``"float32"`` or ``"int8"`` (module docstring); int8 needs the ONNX Runtime path.
 
     ONNX Runtime here is its CPU build, so a backbone on another device always runs in torch
     (``"auto"``) or is an error (``"onnx"``).
@@ -273,6 +280,7 @@ class BackboneRunner:
         verify: bool = True,
         spin: bool = False,
         max_batch: int | None = 2,
+        precision: Precision = "float32",
     ) -> None:
         if not isinstance(backbone, FrozenBackbone):
             raise ValueError(f"backbone: expected a module from build_backbone, got {type(backbone).__name__}")
@@ -282,6 +290,8 @@ class BackboneRunner:
             raise ValueError(f"threads: expected a positive integer or None, got {threads!r}")
         if max_batch is not None and (isinstance(max_batch, bool) or not isinstance(max_batch, int) or max_batch < 1):
             raise ValueError(f"max_batch: expected a positive integer or None, got {max_batch!r}")
+        if precision not in ("float32", "int8"):
+            raise ValueError(f"precision: expected 'float32' or 'int8', got {precision!r}")
         self.max_batch = max_batch
         size: tuple[int, int] | None = None
         if input_size is not None:
@@ -308,6 +318,8 @@ class BackboneRunner:
             reason = self._onnx_unusable_reason()
             if reason is not None:
                 self._give_up_onnx(reason)
+        self.requested_precision = precision
+        self._int8_ranges = self._load_int8_ranges() if precision == "int8" else None
         if self._onnx_ok and size is not None:
             self._session(size)
 
@@ -316,6 +328,11 @@ class BackboneRunner:
     def backend(self) -> str:
         """``"onnx"`` while ONNX Runtime is in use, else ``"torch"``."""
         return "onnx" if self._onnx_ok else "torch"
+
+    @property
+    def precision(self) -> str:
+        """``"int8"`` while the quantised graph is in use, else ``"float32"``."""
+        return "int8" if self._onnx_ok and self._int8_ranges is not None else "float32"
 
     @property
     def spec(self):
@@ -358,7 +375,8 @@ class BackboneRunner:
             return dict(self.backbone.features(images.to(next(self.backbone.parameters()).dtype)))
 
     def __repr__(self) -> str:
-        return f"BackboneRunner({self.backbone.spec.name}, backend={self.backend!r}, threads={self.threads})"
+        return (f"BackboneRunner({self.backbone.spec.name}, backend={self.backend!r}, precision={self.precision!r}, "
+                f"threads={self.threads})")
 
     # ------------------------------------------------------------------ internals
     def _onnx_unusable_reason(self) -> str | None:
@@ -379,21 +397,64 @@ class BackboneRunner:
     def _session(self, hw: tuple[int, int]):
         return self._sessions.get(hw, f"ONNX export/run at {hw[0]}x{hw[1]}")
 
+    def _weights_digest(self) -> str:
+        if self._digest is None:
+            self._digest = weights_digest(self.backbone)
+        return self._digest
+
     def _model_bytes(self, hw: tuple[int, int]) -> bytes:
         tag = ""
         if self.cache_dir is not None:
-            if self._digest is None:
-                self._digest = weights_digest(self.backbone)
-            tag = f"{self.backbone.spec.name}-{hw[0]}x{hw[1]}-{self._digest}-t{torch.__version__}-o{_OPSET}-v{_FORMAT_VERSION}"
+            tag = (f"{self.backbone.spec.name}-{hw[0]}x{hw[1]}-{self._weights_digest()}-t{torch.__version__}"
+                   f"-o{_OPSET}-v{_FORMAT_VERSION}")
         return cached_export(self.cache_dir, tag, lambda: export_backbone_onnx(self.backbone, *hw))
 
+    def _load_int8_ranges(self):
+        from .backbone_int8 import Int8Unavailable, load_int8_ranges
+
+        try:
+            if not self._onnx_ok:
+                raise Int8Unavailable("the int8 backbone runs in ONNX Runtime, and this runner uses torch")
+            ranges = load_int8_ranges(self.backbone.spec.name)
+            if ranges.weights_digest != self._weights_digest():
+                raise Int8Unavailable("the bundled int8 ranges were measured with other backbone weights")
+            return ranges
+        except Int8Unavailable as e:
+            log.warning("BackboneRunner(%s): int8 unavailable (%s); running float32", self.backbone.spec.name, e)
+            return None
+
+    def _int8_bytes(self, hw: tuple[int, int]) -> bytes:
+        import onnxruntime
+
+        from .backbone_int8 import quantize_backbone_onnx
+
+        ranges = self._int8_ranges
+        tag = ""
+        if self.cache_dir is not None:
+            tag = (f"{self.backbone.spec.name}-{hw[0]}x{hw[1]}-{self._weights_digest()}-t{torch.__version__}"
+                   f"-o{_OPSET}-v{_FORMAT_VERSION}-int8-{ranges.sha256[:16]}-ort{onnxruntime.__version__}")
+        return cached_export(self.cache_dir, tag,
+                             lambda: quantize_backbone_onnx(self._model_bytes(hw), ranges, self._weights_digest()))
+
     def _build_session(self, hw: tuple[int, int]):
+        if self._int8_ranges is not None:
+            try:
+                session = make_session(self._int8_bytes(hw), self.threads, self.spin)
+                if self.verify:
+                    self._check_session(session, hw, int8=True)
+                return session
+            except Exception as e:  # quantiser, ONNX Runtime or the cosine check
+                log.warning("BackboneRunner(%s): int8 at %dx%d failed (%s: %s); running float32",
+                            self.backbone.spec.name, hw[0], hw[1], type(e).__name__, e)
+                self._int8_ranges = None
         session = make_session(self._model_bytes(hw), self.threads, self.spin)
         if self.verify:
             self._check_session(session, hw)
         return session
 
-    def _check_session(self, session, hw: tuple[int, int]) -> None:
+    def _check_session(self, session, hw: tuple[int, int], int8: bool = False) -> None:
+        from .backbone_int8 import MIN_FEATURE_COSINE, feature_cosine
+
         gen = torch.Generator().manual_seed(0)
         probe = torch.rand(1, 3, *hw, generator=gen)
         with torch.inference_mode():
@@ -403,6 +464,11 @@ class BackboneRunner:
             if tuple(g.shape) != tuple(w.shape):
                 raise RuntimeError(f"{k}: ONNX output shape {tuple(g.shape)} != torch {tuple(w.shape)}")
             ref = w.numpy()
+            if int8:
+                cos = feature_cosine([g], [ref])[0]
+                if not cos >= MIN_FEATURE_COSINE:
+                    raise RuntimeError(f"{k}: int8 features have cosine {cos:.3f} < {MIN_FEATURE_COSINE} against float")
+                continue
             err = float(np.abs(g - ref).max())
             if not err <= _VERIFY_TOL * max(1.0, float(np.abs(ref).max())):
                 raise RuntimeError(f"{k}: ONNX output differs from torch by {err:.3g} (max |torch| {np.abs(ref).max():.3g})")

@@ -509,6 +509,9 @@ class RuntimeConfig:
             this many (``None``: one batch). ONNX Runtime keeps the memory of the largest batch it
             ran for the session's life: one batch of ~30 crops pins ~600 MB, chunks of 2 ~25 MB, for
             ~5 % more initialisation time. Same features either way.
+        backbone_precision: ``"float32"``, or ``"int8"``: the backbone quantised with bundled activation
+            ranges, ~0.8x its CPU time, features ~0.97 cosine of float (unlike the rest, it changes the
+            numbers, not the algorithm); float32 with a warning where int8 cannot be built. README "Speed".
         head_backend: the head's per-frame test stream (``test_features``) in ONNX Runtime
             (``"auto"``: when it imports and matches eager torch within 1e-5; ``"onnx"``; ``"torch"``).
         closed_form_box_gradients: the refinement's IoU and CLE box gradients in closed form
@@ -533,6 +536,7 @@ class RuntimeConfig:
     backbone_runtime: Literal["auto", "onnx", "torch"] = "auto"
     backbone_threads: Optional[int] = None
     backbone_max_batch: Optional[int] = 2
+    backbone_precision: Literal["float32", "int8"] = "float32"
     head_backend: Literal["auto", "onnx", "torch"] = "auto"
     closed_form_box_gradients: bool = True
     overlap_stages: bool = True
@@ -550,6 +554,8 @@ class RuntimeConfig:
         for name in ("backbone_runtime", "head_backend"):
             if getattr(self, name) not in ("auto", "onnx", "torch"):
                 raise ConfigError(f"{name}: expected 'auto', 'onnx' or 'torch', got {getattr(self, name)!r}")
+        if self.backbone_precision not in ("float32", "int8"):
+            raise ConfigError(f"backbone_precision: expected 'float32' or 'int8', got {self.backbone_precision!r}")
         if self.seed is not None and (isinstance(self.seed, bool) or self.seed < 0):
             raise ConfigError(f"seed: expected a non-negative integer or None, got {self.seed!r}")
         _count("debug", self.debug)

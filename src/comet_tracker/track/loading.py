@@ -48,12 +48,13 @@ def fixed_crop_size(cfg: TrackerConfig, max_stride: int) -> Optional[int]:
 
 def backbone_runner(backbone: Any, cfg: TrackerConfig, device: torch.device) -> Any:
     """``backbone`` (a :class:`FrozenBackbone`) on ``device`` wrapped in a runner with ``cfg``'s
-    backend, threads and batch chunking (the exported size is the fixed crop size, if any)."""
+    backend, threads, batch chunking and precision (the exported size is the fixed crop size, if any)."""
     from ..models.backbone_runtime import BackboneRunner
 
     size = fixed_crop_size(cfg, int(max(backbone.spec.strides.values())))
     return BackboneRunner(backbone.to(device), backend=cfg.runtime.backbone_runtime, threads=backbone_threads(cfg),
-                          input_size=size, max_batch=cfg.backbone_max_batch)
+                          input_size=size, max_batch=cfg.backbone_max_batch,
+                          precision=cfg.runtime.backbone_precision)
 
 
 # Backbone runners shared by the trackers of one process, while any of them is alive (load_tracker).
@@ -79,6 +80,7 @@ def shared_backbone_runner(name: str, weights: Any, cfg: TrackerConfig, device: 
     if weights is None or isinstance(weights, str) or isinstance(weights, os.PathLike):
         wkey = "bundled" if weights in (None, "bundled") else str(Path(weights).expanduser().resolve())
         key = (name, wkey, str(device), cfg.runtime.backbone_runtime, backbone_threads(cfg), cfg.backbone_max_batch,
+               cfg.runtime.backbone_precision,
                cfg.min_image_sample_size, cfg.max_image_sample_size, cfg.feature_size_odd)
     else:
         key = None
