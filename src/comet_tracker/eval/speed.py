@@ -434,6 +434,7 @@ def run_bench(
         info = {
             "device": str(tracker.device),
             "backbone": f"{tracker.backbone.spec.name} via {getattr(tracker.backbone, 'backend', 'torch')}"
+            f" {getattr(tracker.backbone, 'precision', 'float32')}"
             f" ({getattr(tracker.backbone, 'threads', '?')} intra-op threads)",
             "head_test_stream": getattr(tracker._test_stream, "backend", "none"),
             "closed_form_box_gradients": bool(cfg.closed_form_box_gradients and getattr(tracker.state, "box_head", None) is not None),
