@@ -364,6 +364,12 @@ def load_bench_tracker(model: str, device: str, folder: Path, **overrides: Any) 
 # --------------------------------------------------------------------------------------------------
 # driver
 # --------------------------------------------------------------------------------------------------
+def _backbone_description(backbone: Any) -> str:
+    """``efficientnet_lite0 via onnx float32 (2 intra-op threads)``: what runs the backbone."""
+    return (f"{backbone.spec.name} via {getattr(backbone, 'backend', 'torch')} {getattr(backbone, 'precision', 'float32')}"
+            f" ({getattr(backbone, 'threads', '?')} intra-op threads)")
+
+
 def run_bench(
     model: str = "comet-lite0",
     frames: int = 100,
@@ -433,9 +439,7 @@ def run_bench(
         cfg = tracker.config
         info = {
             "device": str(tracker.device),
-            "backbone": f"{tracker.backbone.spec.name} via {getattr(tracker.backbone, 'backend', 'torch')}"
-            f" {getattr(tracker.backbone, 'precision', 'float32')}"
-            f" ({getattr(tracker.backbone, 'threads', '?')} intra-op threads)",
+            "backbone": _backbone_description(tracker.backbone),
             "head_test_stream": getattr(tracker._test_stream, "backend", "none"),
             "closed_form_box_gradients": bool(cfg.closed_form_box_gradients and getattr(tracker.state, "box_head", None) is not None),
             "overlap_stages": bool(cfg.overlap_stages),
