@@ -15,7 +15,9 @@ for the true target size around the GT centre (plus a small random shift), ``--b
 are jittered around the GT, and the head's predicted IoU is compared with the true one; Algorithm 2
 (``refine_boxes`` with the model's ``TrackerConfig``) is run from every candidate. See
 ``comet_tracker/eval/calibration.py`` for the protocol and the metric definitions. Deterministic for
-a given ``--seed``; every model sees the same crops and boxes. ``--size-transfer`` adds Algorithm 2's
+a given ``--seed``; every model sees the same crops and boxes, cut and refined with its own
+``TrackerConfig`` (a zoo preset's crop and steps, a bare checkpoint's paper defaults: the benchmark
+warns where the models' settings differ, so that ``--set`` can put them under one tracker). ``--size-transfer`` adds Algorithm 2's
 size response (``comet_tracker/eval/size_transfer.py``): from boxes scaled x0.4 ... x2.5 in area
 around the GT, with the crop cut for that box as the tracker cuts it, the size the refinement returns;
 its ``bias`` (one frame from a perfect box) and ``gain`` (share of a start error removed per frame)
@@ -57,7 +59,7 @@ def main(argv: list[str]) -> int:
 
     import torch
 
-    from comet_tracker.config import parse_overrides
+    from comet_tracker.config import describe_differences, parse_overrides
     from comet_tracker.data import load_dataset
     from comet_tracker.eval.calibration import (
         HELD_OUT_SEQUENCES,
@@ -101,6 +103,13 @@ def main(argv: list[str]) -> int:
         models = [load_model(m, **overrides) for m in (args.model or ["comet-lite0"])]
         results, transfers = [], []
         log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
+        # each model cuts its crops and runs Algorithm 2 with its own TrackerConfig: a zoo preset against
+        # a bare checkpoint would compare trackers, not heads, so say where they differ
+        differ = [f"{label}: {line}" for label, tracker in models[1:] for line in describe_differences(
+            models[0][1].config, tracker.config, skip=lambda path: path.startswith("runtime"))]
+        if differ:
+            log(f"iou_calibration: warning: the models' tracker settings differ from {models[0][0]}'s (pass "
+                "--set to compare heads under one tracker):\n  " + "\n  ".join(differ))
         for spec, (label, tracker) in zip(args.model or ["comet-lite0"], models):
             try:
                 results.append(calibrate_model(tracker, seqs, config, label=label, spec=spec, progress=log))

@@ -51,3 +51,15 @@ def test_replace_dotted():
 def test_missing_file_names_path(tmp_path):
     with pytest.raises(FileNotFoundError, match="nope.toml"):
         load_config(Outer, tmp_path / "nope.toml")
+
+
+def test_describe_differences_names_each_changed_setting_with_both_values():
+    from comet_tracker.config import describe_differences
+    from comet_tracker.track.config import TrackerConfig
+
+    a = TrackerConfig()
+    b = TrackerConfig(box_refinement_iter=2, backbone_precision="int8")
+    assert describe_differences(a, a) == []
+    lines = describe_differences(a, b)
+    assert "algorithm.box_refinement_iter: 5 -> 2" in lines and "runtime.backbone_precision: 'float32' -> 'int8'" in lines
+    assert describe_differences(a, b, skip=lambda p: p.startswith("runtime")) == ["algorithm.box_refinement_iter: 5 -> 2"]

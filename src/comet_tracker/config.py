@@ -228,6 +228,20 @@ def differences(old: Any, new: Any, skip: Callable[[str], bool] = lambda path: F
     return [] if old == new else [path or "(root)"]
 
 
+def _at(value: Any, path: str) -> Any:
+    for part in path.split(".") if path != "(root)" else ():
+        value = value.get(part) if isinstance(value, Mapping) else None
+    return value
+
+
+def describe_differences(old: Any, new: Any, skip: Callable[[str], bool] = lambda path: False) -> list[str]:
+    """:func:`differences` of two dataclasses (or ``to_dict`` values) as ``"path: old -> new"`` lines,
+    e.g. to say in which settings two trackers of one comparison differ."""
+    a = to_dict(old) if dataclasses.is_dataclass(old) else old
+    b = to_dict(new) if dataclasses.is_dataclass(new) else new
+    return [f"{p}: {_at(a, p)!r} -> {_at(b, p)!r}" for p in differences(a, b, skip)]
+
+
 def to_dict(obj: Any) -> Any:
     """Plain nested dict/list/scalars of a config dataclass (tuples become lists)."""
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
