@@ -393,6 +393,8 @@ def test_cpu_isa_levels_from_the_flags(monkeypatch):
     assert cpu_isa({"avx2", "avx512f", "avx512bw"})["hardware"] == "avx512"
     assert cpu_isa({"avx2", "avx512f", "amx_tile"})["hardware"] == "amx"
     assert cpu_isa({"asimd"})["hardware"] == "neon"
+    assert cpu_isa({"avx2", "fma"})["int8_dot"] == "none" and cpu_isa({"avx512f", "avx512_vnni"})["int8_dot"] == "vnni"
+    assert cpu_isa({"avx2", "avx_vnni"})["int8_dot"] == "vnni" and cpu_isa({"asimd", "asimddp"})["int8_dot"] == "dotprod"
     monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX2")
     levels = cpu_isa({"avx512f"})
     assert levels["onednn"] == "avx2" and levels["onnxruntime"] == "avx512 (no switch)"

@@ -43,7 +43,9 @@ def cpu_isa(flags: Optional[set[str]] = None) -> dict[str, str]:
     ``ATEN_CPU_CAPABILITY``); ``onednn``: ``ONEDNN_MAX_CPU_ISA`` if set (oneDNN's cap for torch's
     convolutions); ``onnxruntime``: it has no such switch and always uses the hardware level, so an
     AVX2 emulation on an AVX-512 machine is partial (the backbone and the head's test stream still
-    run AVX-512 kernels there).
+    run AVX-512 kernels there). ``int8_dot``: the CPU's 8-bit dot-product instructions (``vnni`` for
+    AVX512-VNNI / AVX-VNNI, ``dotprod`` on ARM, else ``none``), which decide how much the int8 backbone
+    (``backbone_precision = "int8"``) gains.
     """
     f = _cpu_flags() if flags is None else set(flags)
     if {"amx_tile", "amx_bf16", "amx_int8"} & f:
@@ -69,6 +71,7 @@ def cpu_isa(flags: Optional[set[str]] = None) -> dict[str, str]:
         "torch": aten,
         "onednn": os.environ.get("ONEDNN_MAX_CPU_ISA", "").lower() or "hardware",
         "onnxruntime": f"{hw} (no switch)",
+        "int8_dot": "vnni" if {"avx512_vnni", "avx_vnni"} & f else "dotprod" if "asimddp" in f else "none",
     }
 
 
