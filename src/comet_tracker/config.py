@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import json
+import math
 import sys
 import types
 import typing
@@ -95,6 +96,19 @@ def _coerce(value: Any, tp: Any, path: str) -> Any:
     if isinstance(tp, type) and not isinstance(value, tp):
         raise ConfigError(f"{path}: expected {_type_name(tp)}, got {value!r}")
     return value
+
+
+def check_positive(name: str, v: float, allow_zero: bool = False) -> None:
+    """``ConfigError`` unless ``v`` is a finite number > 0 (>= 0 with ``allow_zero``)."""
+    ok = math.isfinite(v) and (v >= 0 if allow_zero else v > 0)
+    if not ok:
+        raise ConfigError(f"{name}: expected a {'non-negative' if allow_zero else 'positive'} number, got {v!r}")
+
+
+def check_count(name: str, v: int, minimum: int = 0) -> None:
+    """``ConfigError`` unless ``v`` is an int (not a bool) >= ``minimum``."""
+    if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
+        raise ConfigError(f"{name}: expected an integer >= {minimum}, got {v!r}")
 
 
 def resolve_alias(cls: type, key: str, warn: bool = True) -> str:
