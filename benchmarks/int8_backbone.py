@@ -19,12 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
+from comet_tracker.eval.calibration import HELD_OUT_SEQUENCES
 from comet_tracker.hardware import cpu_model
 from comet_tracker.models import build_backbone
-from comet_tracker.models.backbone_int8 import feature_cosine, load_int8_ranges, quantize_backbone_onnx
+from comet_tracker.models.backbone_int8 import (calibration_crop, feature_cosine, load_int8_ranges,
+                                                quantize_backbone_onnx)
 from comet_tracker.models.backbone_runtime import export_backbone_onnx, make_session, weights_digest
-
-HELD_OUT_VIDEOS = "uavdt_S1001,uav123_car14,uav123_wakeboard4,uav123_person12_1,spbacf_Biker"
 
 
 def held_out_crops(root: Path, size: int, per_video: int) -> tuple[list[np.ndarray], str]:
@@ -33,23 +33,16 @@ def held_out_crops(root: Path, size: int, per_video: int) -> tuple[list[np.ndarr
     if root.is_dir():
         from comet_tracker.data import load_dataset
 
-        for seq in load_dataset("folder", root, sequences=HELD_OUT_VIDEOS):
+        for seq in load_dataset("folder", root, sequences=list(HELD_OUT_SEQUENCES)):
             frames += [seq.frame(int(i)) for i in np.linspace(0, len(seq) - 1, per_video).astype(int)]
-        where = f"{root} ({HELD_OUT_VIDEOS})"
+        where = f"{root} ({','.join(HELD_OUT_SEQUENCES)})"
     else:
         from comet_tracker.data.synthetic import SynthConfig, make_sequence
 
         seq = make_sequence(SynthConfig.clean(width=640, height=480), seed=7, frames=5 * per_video)
         frames = [seq.frame(i) for i in range(len(seq))]
         where = "generated aerial frames"
-    from comet_tracker.geometry import CropTransform, sample_crop
-
-    crops = []
-    for img in frames:
-        h, w = img.shape[:2]
-        patch = sample_crop(img, CropTransform((w / 2.0, h / 2.0), 0.9 * min(w, h), size))
-        crops.append((patch.astype(np.float32) / 255.0).transpose(2, 0, 1)[None].copy())
-    return crops, where
+    return [calibration_crop(img, size) for img in frames], where
 
 
 def cpu_ms(session, crops: list[np.ndarray], rounds: int = 3) -> float:

@@ -20,10 +20,9 @@ import numpy as np
 
 from comet_tracker.data import load_dataset
 from comet_tracker.files import atomic_write_text
-from comet_tracker.geometry import CropTransform, sample_crop
 from comet_tracker.models import build_backbone
-from comet_tracker.models.backbone_int8 import (Int8Ranges, graph_signature, measure_ranges, preprocess_onnx,
-                                                ranges_file_name)
+from comet_tracker.models.backbone_int8 import (Int8Ranges, calibration_crop, graph_signature, measure_ranges,
+                                                preprocess_onnx, ranges_file_name)
 from comet_tracker.models.backbone_runtime import export_backbone_onnx, weights_digest
 from comet_tracker.models.zoo import SHA256SUMS, read_sha256sums
 
@@ -38,10 +37,7 @@ def calibration_crops(root: Path, size: int, per_video: int) -> list[np.ndarray]
     crops = []
     for seq in load_dataset("folder", root, sequences=CALIBRATION_VIDEOS):
         for i in np.linspace(0, len(seq) - 1, per_video).astype(int):
-            img = seq.frame(int(i))
-            h, w = img.shape[:2]
-            patch = sample_crop(img, CropTransform((w / 2.0, h / 2.0), 0.9 * min(w, h), size))
-            crops.append((patch.astype(np.float32) / 255.0).transpose(2, 0, 1)[None].copy())
+            crops.append(calibration_crop(seq.frame(int(i)), size))
     return crops
 
 

@@ -28,6 +28,7 @@ import numpy as np
 __all__ = [
     "Int8Ranges",
     "Int8Unavailable",
+    "calibration_crop",
     "MIN_FEATURE_COSINE",
     "RANGES_FORMAT",
     "feature_cosine",
@@ -109,6 +110,17 @@ def load_int8_ranges(backbone: str, path: str | Path | None = None) -> Int8Range
         raise Int8Unavailable(f"{p}: not an int8 ranges file ({e})") from e
 
 
+def calibration_crop(image: np.ndarray, size: int) -> np.ndarray:
+    """The ``(1, 3, size, size)`` float32 input in [0, 1] the ranges are measured on: a square of 0.9x
+    the shorter side at the centre of an RGB uint8 ``image`` (a training crop, which is centred on its
+    target with about 5x its size around it, like the tracker's search region)."""
+    from ..geometry import CropTransform, sample_crop
+
+    h, w = image.shape[:2]
+    patch = sample_crop(image, CropTransform((w / 2.0, h / 2.0), 0.9 * min(w, h), int(size)))
+    return (patch.astype(np.float32) / 255.0).transpose(2, 0, 1)[None].copy()
+
+
 def _quantization():
     try:
         from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
@@ -132,8 +144,12 @@ def graph_signature(model: bytes) -> str:
     """Hash of a graph's node list (op type, input and output names): equal for every crop size."""
     import onnx
 
+    return _signature(onnx.load_from_string(model).graph)
+
+
+def _signature(graph) -> str:
     h = hashlib.sha256()
-    for node in onnx.load_from_string(model).graph.node:
+    for node in graph.node:
         h.update(f"{node.op_type}|{','.join(node.input)}|{','.join(node.output)};".encode())
     return h.hexdigest()[:32]
 
@@ -180,14 +196,14 @@ def quantize_backbone_onnx(model: bytes, ranges: Int8Ranges, weights_digest: str
     if weights_digest != ranges.weights_digest:
         raise Int8Unavailable(f"the int8 ranges were measured with backbone weights {ranges.weights_digest}, "
                               f"these are {weights_digest}")
+    import onnx
+
     pre = preprocess_onnx(model)
-    sig = graph_signature(pre)
+    graph = onnx.load_from_string(pre).graph
+    sig = _signature(graph)
     if sig != ranges.signature:
         raise Int8Unavailable(f"the exported graph (signature {sig}) is not the one the int8 ranges were "
                               f"measured on ({ranges.signature}); another torch exporter?")
-    import onnx
-
-    graph = onnx.load_from_string(pre).graph
     first = graph.input[0]
     shape = [d.dim_value or 1 for d in first.type.tensor_type.shape.dim]
 
