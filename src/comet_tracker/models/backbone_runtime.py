@@ -402,12 +402,16 @@ class BackboneRunner:
             self._digest = weights_digest(self.backbone)
         return self._digest
 
+    def _cache_tag(self, hw: tuple[int, int]) -> str:
+        """Disk-cache name of the float export at ``hw`` ("" without a cache): backbone, size, weights,
+        torch and opset versions, and the export layout."""
+        if self.cache_dir is None:
+            return ""
+        return (f"{self.backbone.spec.name}-{hw[0]}x{hw[1]}-{self._weights_digest()}-t{torch.__version__}"
+                f"-o{_OPSET}-v{_FORMAT_VERSION}")
+
     def _model_bytes(self, hw: tuple[int, int]) -> bytes:
-        tag = ""
-        if self.cache_dir is not None:
-            tag = (f"{self.backbone.spec.name}-{hw[0]}x{hw[1]}-{self._weights_digest()}-t{torch.__version__}"
-                   f"-o{_OPSET}-v{_FORMAT_VERSION}")
-        return cached_export(self.cache_dir, tag, lambda: export_backbone_onnx(self.backbone, *hw))
+        return cached_export(self.cache_dir, self._cache_tag(hw), lambda: export_backbone_onnx(self.backbone, *hw))
 
     def _load_int8_ranges(self):
         from .backbone_int8 import Int8Unavailable, load_int8_ranges
@@ -429,10 +433,9 @@ class BackboneRunner:
         from .backbone_int8 import quantize_backbone_onnx
 
         ranges = self._int8_ranges
-        tag = ""
-        if self.cache_dir is not None:
-            tag = (f"{self.backbone.spec.name}-{hw[0]}x{hw[1]}-{self._weights_digest()}-t{torch.__version__}"
-                   f"-o{_OPSET}-v{_FORMAT_VERSION}-int8-{ranges.sha256[:16]}-ort{onnxruntime.__version__}")
+        tag = self._cache_tag(hw)
+        if tag:  # the float export's name, plus the ranges and the quantiser's version
+            tag += f"-int8-{ranges.sha256[:16]}-ort{onnxruntime.__version__}"
         return cached_export(self.cache_dir, tag,
                              lambda: quantize_backbone_onnx(self._model_bytes(hw), ranges, self._weights_digest()))
 
