@@ -63,3 +63,7 @@ def test_describe_differences_names_each_changed_setting_with_both_values():
     lines = describe_differences(a, b)
     assert "algorithm.box_refinement_iter: 5 -> 2" in lines and "runtime.backbone_precision: 'float32' -> 'int8'" in lines
     assert describe_differences(a, b, skip=lambda p: p.startswith("runtime")) == ["algorithm.box_refinement_iter: 5 -> 2"]
+    # list items are named by index, with both values
+    c, d = TrackerConfig(state_weights=(1.0, 2.0)), TrackerConfig(state_weights=(1.0, 3.0))
+    assert describe_differences(c, d) == ["extensions.state_weights[1]: 2.0 -> 3.0"]
+    assert describe_differences({"x": [[1, 2]]}, {"x": [[1, 5]]}) == ["x[0][1]: 2 -> 5"]

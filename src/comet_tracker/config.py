@@ -243,8 +243,12 @@ def differences(old: Any, new: Any, skip: Callable[[str], bool] = lambda path: F
 
 
 def _at(value: Any, path: str) -> Any:
+    """The value at a :func:`differences` path (``"a.b[2]"``; ``"(root)"`` is ``value`` itself)."""
     for part in path.split(".") if path != "(root)" else ():
-        value = value.get(part) if isinstance(value, Mapping) else None
+        key, *indices = part.split("[")
+        value = value.get(key) if isinstance(value, Mapping) else None
+        for i in indices:
+            value = value[int(i.rstrip("]"))] if isinstance(value, list) else None
     return value
 
 
