@@ -88,6 +88,8 @@ def test_shipped_model_carries_its_tracker_settings_and_overrides_win():
     for t in (by_name, by_path):
         assert (t.config.max_scale_change, t.config.max_aspect_change) == (1.05, 1.1)
         assert t.config.lost_motion_model == "none"  # the paper's occlusion behaviour
+    # the zoo entry's drone-video settings come with the name; the head file alone keeps the paper's
+    assert by_name.config.out_of_view_veto and not by_path.config.out_of_view_veto
     paper = load_tracker("comet-lite0", max_scale_change=0.0, max_aspect_change=0.0)
     assert (paper.config.max_scale_change, paper.config.max_aspect_change) == (0.0, 0.0)
 
