@@ -30,11 +30,13 @@ from comet_tracker.eval.speed import folder_sources, load_bench_tracker, synthet
 from comet_tracker.hardware import cpu_model
 
 
-def parse_variant(text: str) -> dict:
-    """``base`` -> {}; ``"a=1,b=x"`` -> {"a": 1, "b": "x"} (TOML values)."""
+def parse_variant(text: str, model: str) -> tuple[str, dict]:
+    """``base`` -> (model, {}); ``"a=1,b=x"`` -> (model, {"a": 1, "b": "x"}) (TOML values); a
+    ``model=...`` item replaces the model instead of overriding a setting."""
     if text == "base":
-        return {}
-    return dict(parse_overrides([t for t in text.split(",") if t.strip()]))
+        return model, {}
+    overrides = dict(parse_overrides([t for t in text.split(",") if t.strip()]))
+    return str(overrides.pop("model", model)), overrides
 
 
 def main(argv: list[str]) -> int:
@@ -45,11 +47,11 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--frames", type=int, default=200, help="frames per sequence (after the first)")
     ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args(argv)
-    variants = [parse_variant(v) for v in args.variants]
+    variants = [parse_variant(v, args.model) for v in args.variants]
     with tempfile.TemporaryDirectory() as tmp:
         sources = folder_sources(args.real, args.frames, "--real") if args.real else synthetic_sources(Path(tmp), args.frames)
         data = [([read_image(p) for p in s.paths], s.init_box) for s in sources]
-        loaded = [load_bench_tracker(args.model, "cpu", Path(tmp), **v) for v in variants]
+        loaded = [load_bench_tracker(m, "cpu", Path(tmp), **v) for m, v in variants]
         trackers, note = [t for t, _, _ in loaded], loaded[0][1]
         wall = np.zeros((args.rounds, len(data), len(variants)))
         cpu = np.zeros_like(wall)

@@ -56,10 +56,23 @@ def test_scale_and_aspect_bounds():
     assert np.allclose(small, [20.5, 10.2])  # changes inside the bounds pass unchanged
 
 
+def test_size_bias_correction_scales_the_refined_size_before_the_bounds():
+    cfg = TrackerConfig(size_bias_correction=0.05)
+    new = np.array([18.0, 9.0])
+    assert np.allclose(safeguarded_size(OLD, new, 0.0, cfg), new * math.exp(0.05))  # aspect kept
+    # the offset is applied first, so the scale bound caps the corrected size, not the raw one
+    bounded = safeguarded_size(OLD, OLD * 1.04, 0.0, TrackerConfig(size_bias_correction=0.05, max_scale_change=1.05))
+    assert math.sqrt(bounded.prod()) == pytest.approx(1.05 * math.sqrt(OLD.prod()))
+    # a perfectly steady head (refined == old) grows the box by exactly the offset per frame
+    grown = safeguarded_size(OLD, OLD, 0.0, TrackerConfig(size_bias_correction=-0.02))
+    assert np.allclose(grown, OLD * math.exp(-0.02))
+
+
 @pytest.mark.parametrize(
     "field,value",
     [("size_update_rate", 0.0), ("size_update_rate", 1.5), ("min_size_update_iou", 1.0), ("max_scale_change", 0.5),
-     ("max_aspect_change", float("inf")), ("min_size_update_iou", -0.1)],
+     ("max_aspect_change", float("inf")), ("min_size_update_iou", -0.1),
+     ("size_bias_correction", 0.8), ("size_bias_correction", float("nan"))],
 )
 def test_bad_settings_are_errors_naming_the_field(field, value):
     with pytest.raises(ConfigError, match=field):

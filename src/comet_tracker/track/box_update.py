@@ -48,14 +48,15 @@ def predicted_iou(score: float) -> float:
 def safeguarded_size(old: np.ndarray, refined: np.ndarray, score: float, cfg: TrackerConfig) -> np.ndarray:
     """The new target size ``(w, h)`` from the refined box's size under the scale-drift safeguards.
 
-    With the defaults it is ``refined`` itself (ATOM / Algorithm 2). Otherwise, in this order: keep
-    ``old`` when the predicted IoU is below ``min_size_update_iou``; interpolate in log space with
-    weight ``size_update_rate`` (times the predicted IoU with ``size_update_iou_weighting``); bound
-    the change of scale ``sqrt(w*h)`` by ``max_scale_change`` and of aspect ``w/h`` by
+    With the defaults it is ``refined`` itself (ATOM / Algorithm 2). Otherwise, in this order: scale
+    ``refined`` by ``exp(size_bias_correction)`` (the head's measured shrink undone); keep ``old``
+    when the predicted IoU is below ``min_size_update_iou``; interpolate in log space with weight
+    ``size_update_rate`` (times the predicted IoU with ``size_update_iou_weighting``); bound the
+    change of scale ``sqrt(w*h)`` by ``max_scale_change`` and of aspect ``w/h`` by
     ``max_aspect_change``. Every step works on logs, so the result is positive and finite whenever
     ``old`` is. (``size_update_margin`` is decided before, in ``Tracker._refine``: it needs the head.)
     """
-    refined = np.asarray(refined, dtype=np.float64)
+    refined = np.asarray(refined, dtype=np.float64) * math.exp(float(cfg.size_bias_correction))
     old = np.asarray(old, dtype=np.float64)
     q = predicted_iou(score)
     if cfg.min_size_update_iou > 0.0 and q < cfg.min_size_update_iou:

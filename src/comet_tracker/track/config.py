@@ -326,6 +326,12 @@ class ExtensionsConfig:
             with a small systematic preference for smaller (or larger) boxes moves the size a few
             percent per frame, which compounds over a video; such moves gain little predicted IoU,
             while a real size change gains more, so a margin stops the drift and keeps real changes.
+        size_bias_correction: a log-scale offset added to the refined box's scale ``sqrt(w*h)`` before
+            the other safeguards (0: off; 0.03 multiplies the refined width and height by
+            ``exp(0.03)``, i.e. 3 %). A head whose IoU ascent settles a few percent inside the target
+            (``benchmarks/iou_calibration.py`` prints that bias) shrinks the box a little each frame,
+            and since every frame starts from the last one's box the shrink compounds; the offset
+            cancels it. Choose it on held-out videos, never on the set you report.
 
     Asynchronous filter update (beyond the paper and ATOM; ``0`` is their behaviour)
         filter_update_delay: frames by which a filter CG result is applied late. ATOM (``0``) scores
@@ -412,6 +418,7 @@ class ExtensionsConfig:
     max_scale_change: float = 0.0
     max_aspect_change: float = 0.0
     size_update_margin: float = 0.0
+    size_bias_correction: float = 0.0
     # -- occlusion handling (beyond the paper)
     lost_motion_model: Literal["none", "constant_velocity", "out_of_view"] = "none"
     velocity_momentum: float = 0.2
@@ -480,6 +487,8 @@ class ExtensionsConfig:
             raise ConfigError(f"size_update_rate: expected a value in (0, 1], got {self.size_update_rate!r}")
         if not (0.0 <= self.size_update_margin < 1.0):
             raise ConfigError(f"size_update_margin: expected a value in [0, 1), got {self.size_update_margin!r}")
+        if not (math.isfinite(float(self.size_bias_correction)) and abs(float(self.size_bias_correction)) <= 0.5):
+            raise ConfigError(f"size_bias_correction: expected a log-scale offset in [-0.5, 0.5], got {self.size_bias_correction!r}")
         if not (0.0 <= self.min_size_update_iou < 1.0):
             raise ConfigError(f"min_size_update_iou: expected a value in [0, 1), got {self.min_size_update_iou!r}")
         for name in ("max_scale_change", "max_aspect_change"):
