@@ -5,18 +5,22 @@
 * :func:`predicted_iou`: the head's refinement score read as an IoU, what re-detection and the state
   evidence compare against thresholds;
 * :func:`safeguarded_size`: the beyond-paper scale-drift safeguards on the refined size (with the
-  defaults, the refined size itself, as in ATOM and Algorithm 2).
+  defaults, the refined size itself, as in ATOM and Algorithm 2);
+* :func:`size_change_pays`: ``size_update_margin``'s test of a size change against the head.
 """
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
+import torch
+from torch import Tensor
 
+from ..geometry import CropTransform
 from .config import TrackerConfig
 
-__all__ = ["refine_kwargs", "predicted_iou", "safeguarded_size"]
+__all__ = ["refine_kwargs", "predicted_iou", "safeguarded_size", "size_change_pays"]
 
 
 def refine_kwargs(cfg: TrackerConfig) -> dict[str, Any]:
@@ -74,3 +78,16 @@ def safeguarded_size(old: np.ndarray, refined: np.ndarray, score: float, cfg: Tr
         m = math.log(cfg.max_aspect_change)
         da = min(m, max(-m, da))
     return np.exp(lo + np.array([ds + 0.5 * da, ds - 0.5 * da]))
+
+
+def size_change_pays(predict: Callable[[Tensor], Any], T: CropTransform, box: np.ndarray, previous: np.ndarray,
+                     cfg: TrackerConfig, device: Any = "cpu") -> bool:
+    """``size_update_margin``: whether the refined ``box`` (image px) beats the same centre at the
+    ``previous`` size by at least the margin in predicted IoU (one forward pass of this frame's
+    refinement ``predict`` on the two boxes, in crop ``T``)."""
+    keep = np.concatenate([box[:2] + box[2:] / 2.0 - previous / 2.0, previous])
+    both = torch.tensor(np.stack([T.box_to_crop(box), T.box_to_crop(keep)]), dtype=torch.float32, device=device)
+    with torch.no_grad():
+        iou, _ = predict(both)
+    new, old = (0.5 * float(v) for v in iou.reshape(-1)[:2])  # 2 IoU - 1 units -> IoU differences
+    return bool(new - old >= cfg.size_update_margin) or not math.isfinite(new - old)

@@ -332,6 +332,13 @@ class ExtensionsConfig:
             (``benchmarks/iou_calibration.py`` prints that bias) shrinks the box a little each frame,
             and since every frame starts from the last one's box the shrink compounds; the offset
             cancels it. Choose it on held-out videos, never on the set you report.
+        scale_filter: ``"dsst"`` adds an online scale filter (:mod:`comet_tracker.track.scale_filter`)
+            learned from the first frame's box, whose scale estimate is blended with the head's
+            (``"none"``: the head alone, as in the paper).
+        scale_filter_weight: the filter's share of the blended log scale (1: the filter's scale with
+            the head's aspect ratio).
+        scale_filter_scales, scale_filter_step, scale_filter_rate: the filter's scale count (odd),
+            the factor between neighbouring scales and its learning rate per confidently found frame.
 
     Asynchronous filter update (beyond the paper and ATOM; ``0`` is their behaviour)
         filter_update_delay: frames by which a filter CG result is applied late. ATOM (``0``) scores
@@ -419,6 +426,11 @@ class ExtensionsConfig:
     max_aspect_change: float = 0.0
     size_update_margin: float = 0.0
     size_bias_correction: float = 0.0
+    scale_filter: Literal["none", "dsst"] = "none"
+    scale_filter_weight: float = 0.5
+    scale_filter_scales: int = 17
+    scale_filter_step: float = 1.02
+    scale_filter_rate: float = 0.025
     # -- occlusion handling (beyond the paper)
     lost_motion_model: Literal["none", "constant_velocity", "out_of_view"] = "none"
     velocity_momentum: float = 0.2
@@ -489,6 +501,16 @@ class ExtensionsConfig:
             raise ConfigError(f"size_update_margin: expected a value in [0, 1), got {self.size_update_margin!r}")
         if not (math.isfinite(float(self.size_bias_correction)) and abs(float(self.size_bias_correction)) <= 0.5):
             raise ConfigError(f"size_bias_correction: expected a log-scale offset in [-0.5, 0.5], got {self.size_bias_correction!r}")
+        if self.scale_filter not in ("none", "dsst"):
+            raise ConfigError(f"scale_filter: expected 'none' or 'dsst', got {self.scale_filter!r}")
+        if not (0.0 <= self.scale_filter_weight <= 1.0):
+            raise ConfigError(f"scale_filter_weight: expected a value in [0, 1], got {self.scale_filter_weight!r}")
+        if not (int(self.scale_filter_scales) >= 3 and int(self.scale_filter_scales) % 2 == 1):
+            raise ConfigError(f"scale_filter_scales: expected an odd count >= 3, got {self.scale_filter_scales!r}")
+        if not (1.0 < self.scale_filter_step <= 1.2):
+            raise ConfigError(f"scale_filter_step: expected a factor in (1, 1.2], got {self.scale_filter_step!r}")
+        if not (0.0 < self.scale_filter_rate <= 1.0):
+            raise ConfigError(f"scale_filter_rate: expected a value in (0, 1], got {self.scale_filter_rate!r}")
         if not (0.0 <= self.min_size_update_iou < 1.0):
             raise ConfigError(f"min_size_update_iou: expected a value in [0, 1), got {self.min_size_update_iou!r}")
         for name in ("max_scale_change", "max_aspect_change"):

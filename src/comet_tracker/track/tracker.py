@@ -14,7 +14,8 @@ Per frame (docs/design.md §2.2), one ``Tracker`` method per step, which ``Track
 2. ``_localize``: one backbone pass; the classifier scores its ``block4`` map (docs/decisions.md D12),
    the score map is upsampled and localised (normal / hard_negative / uncertain / not_found);
 3. ``_move_and_refine``: unless not_found: move to the classifier's peak, then refine the box with the
-   head (Algorithm 2: 10 boxes, 5 steps of IoU ascent + CLE descent, mean of the top 3);
+   head (Algorithm 2: 10 boxes, 5 steps of IoU ascent + CLE descent, mean of the top 3), and with
+   ``scale_filter`` blend in the online scale filter's size (:mod:`.scale_filter`);
 4. ``_found_evidence``: a found target's state evidence (with ``state_gates_learning``, a frame the
    calibrated state model does not believe is kept out of the classifier's memory);
 5. ``_learn``: store the frame in the classifier memory when the flag is normal or hard_negative, and
@@ -71,7 +72,7 @@ from ..devices import resolve_device
 from ..geometry import CropTransform, as_box, sample_crop
 from ..protocol import TrackOutput
 from .augmentation import augmented_crops
-from .box_update import predicted_iou, refine_kwargs, safeguarded_size
+from .box_update import predicted_iou, refine_kwargs, safeguarded_size, size_change_pays
 from .boxes import MIN_INIT_SIZE, clamp_position, clamp_to_image, init_box_in_image, output_box
 from .camera_motion import CameraMotionEstimator
 from .classifier import Localization, OnlineClassifier
@@ -81,6 +82,7 @@ from .loading import backbone_runner, check_overrides, head_test_stream, load_mo
 from .lookalikes import first_sight, update_last_seen
 from .redetection import RECENT_TEMPLATE_EVERY, grey_patch, jump_to, redetect
 from .refine import RefineResult, jitter_boxes, refine_boxes
+from .scale_filter import filtered_size, make_scale_filter
 from .scheduling import StageScheduler, UpdateArgs, default_backbone_threads, frame_threads, torch_threads
 from .sequence_state import SequenceState
 from .state_model import StateEvidence, state_probability
@@ -278,6 +280,11 @@ class Tracker:
             st.target_sz = st.target_sz * (clamped / scale)
         st.target_scale = clamped
 
+    def _set_size(self, size: np.ndarray) -> None:
+        """Set ``target_sz`` and the ``target_scale`` it implies (``_set_scale``'s bounds)."""
+        self.state.target_sz = size
+        self._set_scale(math.sqrt(float(np.prod(size)) / float(np.prod(self.state.base_target_sz))))
+
     # ------------------------------------------------------------------ initialise
     def initialize(self, image: np.ndarray, box_xywh: Any) -> None:
         """Start a sequence from ``image`` (RGB or grayscale uint8) and the target box ``(x, y, w, h)``.
@@ -365,7 +372,8 @@ class Tracker:
             base_target_sz=base_target_sz, crop_size=crop_size, min_scale_factor=min_scale_factor,
             max_scale_factor=max_scale_factor, state_evidence=evidence,
             redetect_template=first_patch if cfg.redetection else None, motion_estimator=estimator,
-            last_seen=first_sight(cfg, img, pos, target_sz, target_scale))
+            last_seen=first_sight(cfg, img, pos, target_sz, target_scale),
+            scale_filter=make_scale_filter(cfg, img, pos, target_sz))
 
     def _closed_form_head(self, modulation: Any) -> Any:
         """The head's closed-form refinement predictor for this sequence, or None (autograd)."""
@@ -494,7 +502,11 @@ class Tracker:
             else:
                 with torch.no_grad():
                     test = self._test_features(f.feats)
+            previous = st.target_sz.copy()
             f.refined = self._refine(test, f.T, update_scale)
+        if st.scale_filter is not None and update_scale:  # the online scale estimate, blended in
+            with self.timings.stage("refinement"):
+                self._set_size(filtered_size(st, cfg, f.img, previous, learn=f.flag == "normal"))
         if cfg.use_iounet_pos_for_learning:
             f.learn_pos = st.pos.copy()
 
@@ -626,18 +638,6 @@ class Tracker:
 
         return predict
 
-    def _size_change_pays(self, predict: Callable[[Tensor], Any], T: CropTransform, box: np.ndarray) -> bool:
-        """``size_update_margin``: whether the refined box beats the same centre at the previous size by
-        at least the margin in predicted IoU (one forward pass of this frame's refinement ``predict``
-        on the two boxes)."""
-        keep = np.concatenate([box[:2] + box[2:] / 2.0 - self.state.target_sz / 2.0, self.state.target_sz])
-        both = np.stack([T.box_to_crop(box), T.box_to_crop(keep)])
-        both = torch.tensor(both, dtype=torch.float32, device=self.device)
-        with torch.no_grad():
-            iou, _ = predict(both)
-        new, old = (0.5 * float(v) for v in iou.reshape(-1)[:2])  # 2 IoU - 1 units -> IoU differences
-        return bool(new - old >= self.config.size_update_margin) or not math.isfinite(new - old)
-
     def _refine_from(self, test: Any, T: CropTransform, pos: np.ndarray, size: np.ndarray
                      ) -> tuple[RefineResult, Optional[np.ndarray], Callable[[Tensor], Any]]:
         """Algorithm 2 in crop ``T`` on the head's ``test`` features, from the box ``(pos, size)``
@@ -663,11 +663,10 @@ class Tracker:
         if box is None:
             return result
         st.pos = clamp_position(st, box[:2] + box[2:] / 2.0)
-        if update_scale and cfg.size_update_margin > 0.0 and not self._size_change_pays(predict, T, box):
-            update_scale = False
+        if update_scale and cfg.size_update_margin > 0.0:
+            update_scale = size_change_pays(predict, T, box, st.target_sz, cfg, self.device)
         if update_scale:
-            st.target_sz = safeguarded_size(st.target_sz, np.maximum(box[2:], 1e-3), result.score, cfg)
-            self._set_scale(math.sqrt(float(np.prod(st.target_sz)) / float(np.prod(st.base_target_sz))))
+            self._set_size(safeguarded_size(st.target_sz, np.maximum(box[2:], 1e-3), result.score, cfg))
         return result
 
 

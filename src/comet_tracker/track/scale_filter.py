@@ -1,0 +1,183 @@
+"""A discriminative scale filter (DSST-style), an online size estimate beside the IoU head.
+
+Beyond the paper (``TrackerConfig.scale_filter``, off by default). The IoU head estimates the size
+from features it learned offline; on video unlike its training data its preferred box can sit a
+few percent inside (or outside) the target, and since every frame starts from the last box such a
+bias compounds. A scale filter learns the target's own appearance online, from the first frame's
+known box on, so it has no offline bias to carry; the tracker blends its scale with the head's.
+
+Method (Danelljan et al.'s discriminative scale space tracker, on gradient-histogram features):
+
+1. At the target's centre, ``scales`` patches are cut whose sides are the target's size times
+   ``PADDING`` times ``step ** n``, ``n = -(scales-1)/2 .. (scales-1)/2``, each resampled to one model
+   size (the padded target's aspect, ``MODEL_AREA`` px) by one affine warp of a grey ROI.
+2. Each patch becomes one feature vector: 9-bin unsigned gradient-orientation histograms over
+   ``CELL`` x ``CELL`` cells (magnitude-weighted, each cell L2-normalised and clipped at 0.2, as in HOG)
+   plus the cell's mean intensity; the vectors are stacked over scales and weighted by a Hann window.
+3. A 1-D correlation filter over the scale axis, per feature dimension, in the Fourier domain:
+   numerator ``A = conj(G) F`` and denominator ``B = sum_d |F_d|^2`` with ``G`` the transform of a
+   Gaussian peaked at the current scale; both are running averages with learning rate ``rate``.
+4. In a new frame the response ``ifft(sum_d conj(A_d) Z_d / (B + lambda))`` peaks at the scale change;
+   the peak's neighbours refine it by a parabola, so the estimate is not limited to the grid.
+
+Costs about a millisecond per frame (``scales`` small warps and one FFT of ``scales x D``).
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Optional
+
+import cv2
+import numpy as np
+
+from .config import TrackerConfig
+
+__all__ = ["ScaleFilter", "filtered_size", "fused_size", "make_scale_filter"]
+
+PADDING = 1.5  # patch side / target side at the current scale: the target's edges and a ring of background
+MODEL_AREA = 576.0  # px of the resampled patch (24 x 24 for a square target)
+CELL = 4  # px of a histogram cell in the model patch
+BINS = 9
+LAMBDA = 1e-2
+
+
+def _features(patches: np.ndarray) -> np.ndarray:
+    """Grey float32 patches (S, H, W), sides multiples of CELL -> (S, D): cell histograms and intensities."""
+    gx = np.zeros_like(patches)
+    gy = np.zeros_like(patches)
+    gx[:, :, 1:-1] = patches[:, :, 2:] - patches[:, :, :-2]  # central differences (the border stays 0)
+    gy[:, 1:-1, :] = patches[:, 2:, :] - patches[:, :-2, :]
+    mag = np.sqrt(gx * gx + gy * gy)
+    b = np.minimum((np.mod(np.arctan2(gy, gx), np.pi) * (BINS / np.pi)).astype(np.int64), BINS - 1)
+    n, h, w = patches.shape
+    ch, cw = h // CELL, w // CELL
+    cell = (np.arange(h) // CELL)[:, None] * cw + (np.arange(w) // CELL)[None, :]  # (H, W) cell index
+    index = (np.arange(n)[:, None, None] * (ch * cw) + cell) * BINS + b  # unsigned orientation bins
+    hist = np.bincount(index.ravel(), weights=mag.ravel(), minlength=n * ch * cw * BINS)
+    hist = hist.reshape(n, ch, cw, BINS).astype(np.float32)  # magnitude-weighted cell histograms
+    hist /= np.sqrt((hist * hist).sum(axis=3, keepdims=True)) + 1e-3
+    hist = np.minimum(hist, 0.2)
+    grey = patches.reshape(n, ch, CELL, cw, CELL).mean(axis=(2, 4)) / 255.0 - 0.5
+    return np.concatenate([hist.reshape(n, -1), grey.reshape(n, -1)], axis=1)
+
+
+class ScaleFilter:
+    """The online scale filter of the module docstring, for one sequence."""
+
+    def __init__(self, scales: int = 17, step: float = 1.02, rate: float = 0.025) -> None:
+        if scales < 3 or scales % 2 == 0:
+            raise ValueError(f"scales: expected an odd count >= 3, got {scales}")
+        if not (step > 1.0 and math.isfinite(step)):
+            raise ValueError(f"step: expected a factor > 1, got {step}")
+        if not (0.0 < rate <= 1.0):
+            raise ValueError(f"rate: expected a value in (0, 1], got {rate}")
+        self.scales, self.step, self.rate = int(scales), float(step), float(rate)
+        self.exponents = np.arange(scales, dtype=np.float64) - (scales - 1) / 2.0
+        sigma = math.sqrt(scales) / 4.0  # DSST's label width, in scale steps
+        label = np.exp(-0.5 * (self.exponents / sigma) ** 2)
+        self._G = np.fft.fft(np.roll(label, -(scales // 2)))  # peaked at index 0 = no change
+        self._window = np.hanning(scales + 2)[1:-1].astype(np.float64)
+        self._A: Optional[np.ndarray] = None
+        self._B: Optional[np.ndarray] = None
+        self._model_wh = (8, 8)
+        self.size: Optional[np.ndarray] = None  # the size (w, h) the model was last fitted at
+
+    def _sample(self, image: np.ndarray, pos: np.ndarray, size: np.ndarray) -> np.ndarray:
+        """(scales, D) features of the patches about ``pos`` at ``size`` times each scale factor."""
+        mw, mh = self._model_wh
+        factors = self.step ** self.exponents
+        side = np.asarray(size, dtype=np.float64) * PADDING
+        reach = 0.5 * side * factors[-1] + 2.0
+        h, w = image.shape[:2]
+        x0, y0 = int(max(0, math.floor(pos[0] - reach[0]))), int(max(0, math.floor(pos[1] - reach[1])))
+        x1, y1 = int(min(w, math.ceil(pos[0] + reach[0]))), int(min(h, math.ceil(pos[1] + reach[1])))
+        if x1 - x0 < 2 or y1 - y0 < 2:
+            roi = np.zeros((2, 2), dtype=np.float32)
+            x0 = y0 = 0
+        else:
+            roi = image[y0:y1, x0:x1]
+            roi = cv2.cvtColor(roi, cv2.COLOR_RGB2GRAY) if roi.ndim == 3 else roi
+            roi = roi.astype(np.float32)
+        out = []
+        for f in factors:
+            sx, sy = side[0] * f / mw, side[1] * f / mh  # ROI px per model px
+            m = np.array([[sx, 0.0, pos[0] - x0 - 0.5 * side[0] * f + 0.5 * sx - 0.5],
+                          [0.0, sy, pos[1] - y0 - 0.5 * side[1] * f + 0.5 * sy - 0.5]])
+            patch = cv2.warpAffine(roi, m, (mw, mh), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                   borderMode=cv2.BORDER_REPLICATE)
+            out.append(patch)
+        x = _features(np.stack(out)).astype(np.float64)
+        return (x - x.mean(axis=0, keepdims=True)) * self._window[:, None]
+
+    def initialize(self, image: np.ndarray, pos: np.ndarray, size: np.ndarray) -> None:
+        """Fit the filter on the first frame's box (centre ``pos``, size ``size``, image px)."""
+        size = np.maximum(np.asarray(size, dtype=np.float64), 1.0)
+        k = math.sqrt(MODEL_AREA / float(np.prod(size * PADDING)))
+        self._model_wh = tuple(int(max(2, round(v * k / CELL))) * CELL for v in size * PADDING)
+        self._A = self._B = None
+        self.update(image, pos, size)
+
+    def update(self, image: np.ndarray, pos: np.ndarray, size: np.ndarray) -> None:
+        """Blend this frame's filter (target at ``pos``, ``size``) into the model with ``rate``."""
+        F = np.fft.fft(self._sample(image, pos, size), axis=0)
+        A = np.conj(self._G)[:, None] * F
+        B = (F * np.conj(F)).real.sum(axis=1)
+        if self._A is None or self._B is None:
+            self._A, self._B = A, B
+        else:
+            self._A = (1.0 - self.rate) * self._A + self.rate * A
+            self._B = (1.0 - self.rate) * self._B + self.rate * B
+        self.size = np.asarray(size, dtype=np.float64).copy()
+
+    def detect(self, image: np.ndarray, pos: np.ndarray, size: np.ndarray) -> float:
+        """The scale change (factor on ``size``) that the filter's response peaks at, about ``pos``."""
+        if self._A is None or self._B is None:
+            return 1.0
+        Z = np.fft.fft(self._sample(image, pos, size), axis=0)
+        resp = np.fft.ifft((np.conj(self._A) * Z).sum(axis=1) / (self._B + LAMBDA)).real
+        i = int(np.argmax(resp))
+        left, right = resp[(i - 1) % self.scales], resp[(i + 1) % self.scales]
+        denom = left - 2.0 * resp[i] + right
+        offset = 0.5 * (left - right) / denom if denom < 0 else 0.0
+        n = (i if i <= self.scales // 2 else i - self.scales) + float(np.clip(offset, -0.5, 0.5))
+        n = float(np.clip(n, self.exponents[0], self.exponents[-1]))
+        return float(self.step ** n)
+
+
+def fused_size(previous: np.ndarray, head_size: np.ndarray, factor: float, weight: float,
+               max_scale_change: float = 0.0) -> np.ndarray:
+    """The target size from the head's ``head_size`` and the scale filter's ``factor`` on ``previous``.
+
+    The scale ``sqrt(w*h)`` is the log-space blend ``weight * filter + (1 - weight) * head``; the aspect
+    ``w/h`` is the head's (the filter keeps the aspect it was given). With ``max_scale_change`` the
+    blended scale stays within that factor of ``previous``'s.
+    """
+    previous = np.asarray(previous, dtype=np.float64)
+    head_size = np.asarray(head_size, dtype=np.float64)
+    log_prev = 0.5 * float(np.log(previous).sum())
+    log_head = 0.5 * float(np.log(head_size).sum())
+    log_scale = weight * (log_prev + math.log(factor)) + (1.0 - weight) * log_head
+    if max_scale_change > 0.0:
+        m = math.log(max_scale_change)
+        log_scale = min(log_prev + m, max(log_prev - m, log_scale))
+    return head_size * math.exp(log_scale - log_head)
+
+
+def make_scale_filter(cfg: TrackerConfig, image: np.ndarray, pos: np.ndarray, size: np.ndarray) -> Optional[ScaleFilter]:
+    """The sequence's scale filter fitted on the first frame, or None when ``cfg.scale_filter`` is off."""
+    if cfg.scale_filter == "none":
+        return None
+    sf = ScaleFilter(cfg.scale_filter_scales, cfg.scale_filter_step, cfg.scale_filter_rate)
+    sf.initialize(image, pos, size)
+    return sf
+
+
+def filtered_size(st: Any, cfg: TrackerConfig, image: np.ndarray, previous: np.ndarray, learn: bool) -> np.ndarray:
+    """One frame's size from the head's (``st.target_sz``, just refined from ``previous``) and the scale
+    filter's estimate at ``st.pos``; with ``learn`` (a confidently found frame) the filter is then
+    updated at the new size."""
+    factor = st.scale_filter.detect(image, st.pos, previous)
+    size = fused_size(previous, st.target_sz, factor, cfg.scale_filter_weight, cfg.max_scale_change)
+    if learn:
+        st.scale_filter.update(image, st.pos, size)
+    return size

@@ -1,0 +1,101 @@
+"""The online scale filter (``TrackerConfig.scale_filter``): it measures a zoom, blends as documented,
+is validated, and reaches the tracker."""
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from comet_tracker.config import ConfigError
+from comet_tracker.track.config import TrackerConfig
+from comet_tracker.track.scale_filter import ScaleFilter, fused_size
+
+CENTRE = np.array([200.0, 200.0])
+
+
+def _scene(zoom: float, w: float, h: float, seed: int = 0) -> np.ndarray:
+    """A textured ground with a two-coloured target at CENTRE, the whole view zoomed about it."""
+    rng = np.random.default_rng(seed)
+    bg = cv2.GaussianBlur((rng.random((400, 400, 3)) * 60 + 80).astype(np.uint8), (0, 0), 2)
+    img = bg.copy()
+    cx, cy = CENTRE
+    cv2.rectangle(img, (int(cx - w / 2), int(cy - h / 2)), (int(cx + w / 2), int(cy + h / 2)), (230, 40, 40), -1)
+    cv2.rectangle(img, (int(cx - w / 4), int(cy - h / 4)), (int(cx + w / 8), int(cy + h / 4)), (20, 20, 200), -1)
+    m = cv2.getRotationMatrix2D((float(cx), float(cy)), 0.0, zoom)
+    return cv2.warpAffine(img, m, (400, 400), flags=cv2.INTER_LINEAR)
+
+
+@pytest.mark.parametrize("w,h", [(20.0, 12.0), (60.0, 40.0)])
+def test_the_filter_measures_a_zoom_of_the_view(w, h):
+    size = np.array([w, h])
+    sf = ScaleFilter()
+    sf.initialize(_scene(1.0, w, h), CENTRE, size)
+    assert sf.detect(_scene(1.0, w, h), CENTRE, size) == pytest.approx(1.0, abs=1e-6)
+    for zoom in (0.9, 0.95, 1.05, 1.1):
+        factor = sf.detect(_scene(zoom, w, h), CENTRE, size)
+        ratio = math.log(factor) / math.log(zoom)  # 1: exact; one frame's reading falls a little short
+        assert 0.4 < ratio < 1.3, (zoom, factor)
+    # the estimate is relative to the size it is asked about: the same view at a size 5 % too small
+    assert sf.detect(_scene(1.0, w, h), CENTRE, size / 1.05) == pytest.approx(1.05, abs=0.02)
+
+
+def test_the_filter_stays_finite_at_the_image_edge_and_for_tiny_boxes():
+    img = _scene(1.0, 20, 12)
+    sf = ScaleFilter()
+    sf.initialize(img, np.array([1.0, 1.0]), np.array([1.0, 1.0]))
+    factor = sf.detect(img, np.array([-50.0, 399.0]), np.array([3.0, 2.0]))
+    assert math.isfinite(factor) and 1 / 1.2 < factor < 1.2
+    sf.update(img, np.array([398.0, 2.0]), np.array([2.0, 2.0]))
+    assert np.array_equal(sf.size, [2.0, 2.0])
+
+
+def test_fused_size_blends_log_scales_and_keeps_the_heads_aspect():
+    previous, head = np.array([20.0, 10.0]), np.array([18.0, 12.0])
+    assert np.allclose(fused_size(previous, head, 1.1, 0.0), head)
+    full = fused_size(previous, head, 1.1, 1.0)
+    assert math.sqrt(full.prod()) == pytest.approx(1.1 * math.sqrt(previous.prod()))
+    assert full[0] / full[1] == pytest.approx(head[0] / head[1])
+    half = fused_size(previous, head, 1.1, 0.5)
+    expected = math.sqrt(math.sqrt(head.prod()) * 1.1 * math.sqrt(previous.prod()))
+    assert math.sqrt(half.prod()) == pytest.approx(expected)
+    bounded = fused_size(previous, head, 1.17, 1.0, max_scale_change=1.05)
+    assert math.sqrt(bounded.prod()) == pytest.approx(1.05 * math.sqrt(previous.prod()))
+
+
+@pytest.mark.parametrize(
+    "field,value",
+    [("scale_filter", "kcf"), ("scale_filter_weight", 1.5), ("scale_filter_scales", 16), ("scale_filter_scales", 1),
+     ("scale_filter_step", 1.0), ("scale_filter_rate", 0.0)],
+)
+def test_bad_scale_filter_settings_are_errors_naming_the_field(field, value):
+    with pytest.raises(ConfigError, match=field):
+        TrackerConfig(**{field: value})
+
+
+def test_a_tracker_with_the_filter_follows_a_zoom_that_its_head_does_not_see(lite0):
+    """With the head keeping the size it is given (no jittered boxes, no steps) the size only changes
+    when the filter, alone deciding the scale (``scale_filter_weight = 1``), changes it: it follows a
+    camera zooming in by 1 % a frame, over 15 frames."""
+    pytest.importorskip("onnxruntime")
+    from test_track_speedpaths import light_config, random_net
+
+    from comet_tracker.track.tracker import Tracker
+
+    frames = [_scene(1.01 ** t, 24.0, 16.0, seed=3) for t in range(16)]
+    box = np.array([CENTRE[0] - 12.0, CENTRE[1] - 8.0, 24.0, 16.0])
+
+    def final_scale(**cfg) -> float:
+        tr = Tracker(lite0, random_net("comet", seed=5),
+                     light_config(box_refinement_iter=0, num_init_random_boxes=0, **cfg))
+        tr.initialize(frames[0], box)
+        outs = [tr.track(f) for f in frames[1:]]
+        tr.close()
+        assert all(np.all(np.isfinite(o.box)) for o in outs)
+        assert tr.state.scale_filter is None or tr.state.scale_filter.size is not None
+        return math.sqrt(float(np.prod(tr.state.target_sz)) / float(np.prod(box[2:])))
+
+    filtered = final_scale(scale_filter="dsst", scale_filter_weight=1.0)
+    assert abs(math.log(filtered) - 15 * math.log(1.01)) < 0.03, filtered
+    assert final_scale() == pytest.approx(1.0, abs=1e-6)  # without it the size stays
