@@ -94,20 +94,23 @@ _R50_BACKBONE_HINT = (
 
 
 def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, state_file: Optional[str] = None,
-                 ring_tiles: int = 0) -> ZooEntry:
+                 ring_tiles: int = 0, scale_filter_weight: float = 0.0) -> ZooEntry:
     """A preset of the bundled comet-lite0 head: its tracker settings differ, the file is the same.
 
     Beyond the paper, for drone video (README "Drone video"): camera-motion compensation and
     re-detection, chosen on generated clips that serve for nothing else, and the out-of-view veto
     (chosen on six other generated clips, ``synth --seed 900``), ``ring_tiles`` re-detection tiles
     around the lost position per lost frame (chosen on the five held-out training videos with
-    ``occlusion=20``), and the calibrated lost state of ``state_file``. For speed (README "Speed"):
+    ``occlusion=20``), the online scale filter blended in with ``scale_filter_weight`` (0: off; chosen
+    on those five videos and the six generated clips), and the calibrated lost state of
+    ``state_file``. For speed (README "Speed"):
     a ``crop`` px search crop covering ``crop / 288`` of the paper's search area of 5 target sizes,
     so the target keeps the pixel size the head was trained at and only the context shrinks (the
     backbone sees ``(crop / 288)**2`` of the paper's pixels), and ``refinement_steps`` Algorithm-2
     steps instead of 5; chosen on the five held-out training videos (the cards). README "Speed" lists
     the ``--set`` values that restore the paper's tracker.
     """
+    scale = {"scale_filter": "dsst", "scale_filter_weight": float(scale_filter_weight)} if scale_filter_weight > 0 else {}
     return ZooEntry(
         name=name,
         description=description,
@@ -121,6 +124,7 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
             "min_image_sample_size": float(crop) ** 2, "max_image_sample_size": float(crop) ** 2,
             "search_area_scale": 5.0 * crop / 288.0, "box_refinement_iter": int(refinement_steps),
             "redetect_ring_tiles": int(ring_tiles),
+            **scale,
         },
         state_file=state_file,
     )
@@ -132,13 +136,13 @@ ZOO: dict[str, ZooEntry] = {
         _comet_lite0(
             "comet-lite0",
             "COMET (MSAF + BAM + IoU/CLE heads) on EfficientNet-Lite0; the default, laptop-CPU model",
-            crop=192, refinement_steps=2, state_file="comet-lite0.state.json", ring_tiles=2,
+            crop=192, refinement_steps=2, state_file="comet-lite0.state.json", ring_tiles=2, scale_filter_weight=0.5,
         ),
         _comet_lite0(
             "comet-lite0-fast",
             "comet-lite0's head with a 128x128 search crop and one refinement step, for slower CPUs "
             "(card: weights/comet-lite0-fast.md)",
-            crop=128, refinement_steps=1, state_file="comet-lite0-fast.state.json",
+            crop=128, refinement_steps=1, state_file="comet-lite0-fast.state.json", scale_filter_weight=0.5,
         ),
         ZooEntry(
             name="atom-lite0",
