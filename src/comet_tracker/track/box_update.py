@@ -6,7 +6,8 @@
   evidence compare against thresholds;
 * :func:`safeguarded_size`: the beyond-paper scale-drift safeguards on the refined size (with the
   defaults, the refined size itself, as in ATOM and Algorithm 2);
-* :func:`size_change_pays`: ``size_update_margin``'s test of a size change against the head.
+* :func:`size_change_pays`: ``size_update_margin``'s test of a size change against the head;
+* :func:`clamp_log`: the per-frame bound on a log change of scale or aspect.
 """
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from torch import Tensor
 from ..geometry import CropTransform
 from .config import TrackerConfig
 
-__all__ = ["refine_kwargs", "predicted_iou", "safeguarded_size", "size_change_pays"]
+__all__ = ["clamp_log", "refine_kwargs", "predicted_iou", "safeguarded_size", "size_change_pays"]
 
 
 def refine_kwargs(cfg: TrackerConfig) -> dict[str, Any]:
@@ -71,13 +72,18 @@ def safeguarded_size(old: np.ndarray, refined: np.ndarray, score: float, cfg: Tr
     lo, lr = np.log(old), np.log(refined)
     d = a * (lr - lo)  # per-axis log change
     ds, da = 0.5 * (d[0] + d[1]), d[0] - d[1]  # log scale change, log aspect change
-    if cfg.max_scale_change > 0.0:
-        m = math.log(cfg.max_scale_change)
-        ds = min(m, max(-m, ds))
-    if cfg.max_aspect_change > 0.0:
-        m = math.log(cfg.max_aspect_change)
-        da = min(m, max(-m, da))
+    ds = clamp_log(ds, 0.0, cfg.max_scale_change)
+    da = clamp_log(da, 0.0, cfg.max_aspect_change)
     return np.exp(lo + np.array([ds + 0.5 * da, ds - 0.5 * da]))
+
+
+def clamp_log(value: float, centre: float, factor: float) -> float:
+    """A log quantity ``value`` kept within ``log(factor)`` of ``centre`` (``factor`` 0: no bound), the
+    per-frame bounds of ``max_scale_change`` and ``max_aspect_change``."""
+    if factor <= 0.0:
+        return value
+    m = math.log(factor)
+    return min(centre + m, max(centre - m, value))
 
 
 def size_change_pays(predict: Callable[[Tensor], Any], T: CropTransform, box: np.ndarray, previous: np.ndarray,

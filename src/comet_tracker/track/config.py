@@ -505,7 +505,8 @@ class ExtensionsConfig:
             raise ConfigError(f"scale_filter: expected 'none' or 'dsst', got {self.scale_filter!r}")
         if not (0.0 <= self.scale_filter_weight <= 1.0):
             raise ConfigError(f"scale_filter_weight: expected a value in [0, 1], got {self.scale_filter_weight!r}")
-        if not (int(self.scale_filter_scales) >= 3 and int(self.scale_filter_scales) % 2 == 1):
+        _count("scale_filter_scales", self.scale_filter_scales, minimum=3)
+        if self.scale_filter_scales % 2 == 0:
             raise ConfigError(f"scale_filter_scales: expected an odd count >= 3, got {self.scale_filter_scales!r}")
         if not (1.0 < self.scale_filter_step <= 1.2):
             raise ConfigError(f"scale_filter_step: expected a factor in (1, 1.2], got {self.scale_filter_step!r}")

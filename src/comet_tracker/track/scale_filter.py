@@ -30,6 +30,7 @@ from typing import Any, Optional
 import cv2
 import numpy as np
 
+from .box_update import clamp_log
 from .config import TrackerConfig
 
 __all__ = ["ScaleFilter", "filtered_size", "fused_size", "make_scale_filter"]
@@ -156,10 +157,8 @@ def fused_size(previous: np.ndarray, head_size: np.ndarray, factor: float, weigh
     head_size = np.asarray(head_size, dtype=np.float64)
     log_prev = 0.5 * float(np.log(previous).sum())
     log_head = 0.5 * float(np.log(head_size).sum())
-    log_scale = weight * (log_prev + math.log(factor)) + (1.0 - weight) * log_head
-    if max_scale_change > 0.0:
-        m = math.log(max_scale_change)
-        log_scale = min(log_prev + m, max(log_prev - m, log_scale))
+    log_scale = clamp_log(weight * (log_prev + math.log(factor)) + (1.0 - weight) * log_head, log_prev,
+                          max_scale_change)
     return head_size * math.exp(log_scale - log_head)
 
 
