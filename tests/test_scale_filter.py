@@ -10,7 +10,7 @@ import pytest
 
 from comet_tracker.config import ConfigError
 from comet_tracker.track.config import TrackerConfig
-from comet_tracker.track.scale_filter import ScaleFilter, fused_size
+from comet_tracker.track.scale_filter import BINS, CELL, ScaleFilter, _features, fused_size
 
 CENTRE = np.array([200.0, 200.0])
 
@@ -25,6 +25,35 @@ def _scene(zoom: float, w: float, h: float, seed: int = 0) -> np.ndarray:
     cv2.rectangle(img, (int(cx - w / 4), int(cy - h / 4)), (int(cx + w / 8), int(cy + h / 4)), (20, 20, 200), -1)
     m = cv2.getRotationMatrix2D((float(cx), float(cy)), 0.0, zoom)
     return cv2.warpAffine(img, m, (400, 400), flags=cv2.INTER_LINEAR)
+
+
+def _reference_features(patches: np.ndarray) -> np.ndarray:
+    """The module docstring's features, one pixel at a time in float64 (what the vectorised code must equal)."""
+    n, h, w = patches.shape
+    rows = []
+    for p in patches.astype(np.float64):
+        hist = np.zeros((h // CELL, w // CELL, BINS))
+        for y in range(h):
+            for x in range(w):
+                gx = p[y, x + 1] - p[y, x - 1] if 0 < x < w - 1 else 0.0
+                gy = p[y + 1, x] - p[y - 1, x] if 0 < y < h - 1 else 0.0
+                angle = math.atan2(gy, gx) % math.pi  # unsigned orientation
+                hist[y // CELL, x // CELL, min(int(angle * BINS / math.pi), BINS - 1)] += math.hypot(gx, gy)
+        hist = np.minimum(hist / (np.sqrt((hist ** 2).sum(axis=2, keepdims=True)) + 1e-3), 0.2)
+        grey = p.reshape(h // CELL, CELL, w // CELL, CELL).mean(axis=(1, 3)) / 255.0 - 0.5
+        rows.append(np.concatenate([hist.ravel(), grey.ravel()]))
+    return np.array(rows)
+
+
+def test_the_features_are_the_documented_cell_histograms_and_means():
+    rng = np.random.default_rng(3)
+    noise = rng.random((5, 12, 20)) * 255
+    ramps = np.stack([np.add.outer(np.arange(12) * a, np.arange(20) * b) for a, b in
+                      [(0, 7), (5, 0), (-3, 3), (4, -4), (0, -6)]])  # one orientation each, both signs
+    for patches in (noise, np.round(noise), ramps + 100):
+        got = _features(patches.astype(np.float32))
+        assert got.shape == (5, (12 // CELL) * (20 // CELL) * (BINS + 1))
+        np.testing.assert_allclose(got, _reference_features(patches.astype(np.float32)), atol=1e-5)
 
 
 @pytest.mark.parametrize("w,h", [(20.0, 12.0), (60.0, 40.0)])

@@ -24,11 +24,13 @@ Costs about a millisecond per frame (``scales`` small warps and one FFT of ``sca
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, Optional
 
 import cv2
 import numpy as np
+import torch
 
 from .box_update import clamp_log
 from .config import TrackerConfig
@@ -42,24 +44,37 @@ BINS = 9
 LAMBDA = 1e-2
 
 
+@functools.lru_cache(maxsize=16)
+def _cell_offsets(n: int, h: int, w: int) -> np.ndarray:
+    """(n*h*w,) int64: each pixel's first histogram slot, ``(patch * cells + cell) * BINS``, for patches (n, h, w)."""
+    ch, cw = h // CELL, w // CELL
+    cell = (np.arange(h) // CELL)[:, None] * cw + (np.arange(w) // CELL)[None, :]
+    return ((np.arange(n)[:, None, None] * (ch * cw) + cell) * BINS).ravel()
+
+
 def _features(patches: np.ndarray) -> np.ndarray:
-    """Grey float32 patches (S, H, W), sides multiples of CELL -> (S, D): cell histograms and intensities."""
+    """Grey float32 patches (S, H, W), sides multiples of CELL -> (S, D): cell histograms and intensities.
+
+    Vectorised for a per-frame budget: the gradient angle comes from torch's SIMD ``atan2`` (numpy's
+    float32 one is ~10x slower on AVX2 CPUs), the cell means from one area resize.
+    """
+    patches = np.ascontiguousarray(patches, dtype=np.float32)
+    n, h, w = patches.shape
     gx = np.zeros_like(patches)
     gy = np.zeros_like(patches)
-    gx[:, :, 1:-1] = patches[:, :, 2:] - patches[:, :, :-2]  # central differences (the border stays 0)
-    gy[:, 1:-1, :] = patches[:, 2:, :] - patches[:, :-2, :]
-    mag = np.sqrt(gx * gx + gy * gy)
-    b = np.minimum((np.mod(np.arctan2(gy, gx), np.pi) * (BINS / np.pi)).astype(np.int64), BINS - 1)
-    n, h, w = patches.shape
+    np.subtract(patches[:, :, 2:], patches[:, :, :-2], out=gx[:, :, 1:-1])  # central differences
+    np.subtract(patches[:, 2:, :], patches[:, :-2, :], out=gy[:, 1:-1, :])  # (the border stays 0)
+    mag = cv2.magnitude(gx.reshape(n * h, w), gy.reshape(n * h, w))
+    angle = torch.atan2(torch.from_numpy(gy), torch.from_numpy(gx)).numpy()  # (-pi, pi]
+    b = np.floor(angle * np.float32(BINS / math.pi)).astype(np.int64)  # -BINS .. BINS
+    b %= BINS  # unsigned orientation: opposite gradients share a bin
     ch, cw = h // CELL, w // CELL
-    cell = (np.arange(h) // CELL)[:, None] * cw + (np.arange(w) // CELL)[None, :]  # (H, W) cell index
-    index = (np.arange(n)[:, None, None] * (ch * cw) + cell) * BINS + b  # unsigned orientation bins
-    hist = np.bincount(index.ravel(), weights=mag.ravel(), minlength=n * ch * cw * BINS)
+    hist = np.bincount(_cell_offsets(n, h, w) + b.ravel(), weights=mag.ravel(), minlength=n * ch * cw * BINS)
     hist = hist.reshape(n, ch, cw, BINS).astype(np.float32)  # magnitude-weighted cell histograms
     hist /= np.sqrt((hist * hist).sum(axis=3, keepdims=True)) + 1e-3
-    hist = np.minimum(hist, 0.2)
-    grey = patches.reshape(n, ch, CELL, cw, CELL).mean(axis=(2, 4)) / 255.0 - 0.5
-    return np.concatenate([hist.reshape(n, -1), grey.reshape(n, -1)], axis=1)
+    np.minimum(hist, 0.2, out=hist)
+    grey = cv2.resize(patches.reshape(n * h, w), (cw, n * ch), interpolation=cv2.INTER_AREA)  # cell means
+    return np.concatenate([hist.reshape(n, -1), grey.reshape(n, -1) / 255.0 - 0.5], axis=1)
 
 
 class ScaleFilter:
