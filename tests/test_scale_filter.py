@@ -10,13 +10,15 @@ import pytest
 
 from comet_tracker.config import ConfigError
 from comet_tracker.track.config import TrackerConfig
-from comet_tracker.track.scale_filter import BINS, CELL, ScaleFilter, _features, fused_size
+from comet_tracker.track.scale_filter import BINS, CELL, ScaleFilter, SizeFilter, _features, fused_size
 
 CENTRE = np.array([200.0, 200.0])
 
 
-def _scene(zoom: float, w: float, h: float, seed: int = 0) -> np.ndarray:
-    """A textured ground with a two-coloured target at CENTRE, the whole view zoomed about it."""
+def _scene(zoom: float, w: float, h: float, seed: int = 0, stretch: float = 1.0) -> np.ndarray:
+    """A textured ground with a two-coloured target at CENTRE, the whole view zoomed about it (and,
+    with ``stretch``, its width times ``sqrt(stretch)`` and height divided by it: the ratio w/h
+    times ``stretch`` at the same area)."""
     rng = np.random.default_rng(seed)
     bg = cv2.GaussianBlur((rng.random((400, 400, 3)) * 60 + 80).astype(np.uint8), (0, 0), 2)
     img = bg.copy()
@@ -24,6 +26,11 @@ def _scene(zoom: float, w: float, h: float, seed: int = 0) -> np.ndarray:
     cv2.rectangle(img, (int(cx - w / 2), int(cy - h / 2)), (int(cx + w / 2), int(cy + h / 2)), (230, 40, 40), -1)
     cv2.rectangle(img, (int(cx - w / 4), int(cy - h / 4)), (int(cx + w / 8), int(cy + h / 4)), (20, 20, 200), -1)
     m = cv2.getRotationMatrix2D((float(cx), float(cy)), 0.0, zoom)
+    k = math.sqrt(stretch)
+    m[0] *= k
+    m[0, 2] += (1.0 - k) * cx
+    m[1] /= k
+    m[1, 2] += (1.0 - 1.0 / k) * cy
     return cv2.warpAffine(img, m, (400, 400), flags=cv2.INTER_LINEAR)
 
 
@@ -70,6 +77,26 @@ def test_the_filter_measures_a_zoom_of_the_view(w, h):
     assert sf.detect(_scene(1.0, w, h), CENTRE, size / 1.05) == pytest.approx(1.05, abs=0.02)
 
 
+@pytest.mark.parametrize("w,h", [(20.0, 12.0), (60.0, 40.0)])
+def test_the_aspect_filter_measures_a_stretch_and_not_a_zoom(w, h):
+    size = np.array([w, h])
+    af = ScaleFilter(axis="aspect")
+    af.initialize(_scene(1.0, w, h), CENTRE, size)
+    assert af.detect(_scene(1.0, w, h), CENTRE, size) == pytest.approx(1.0, abs=1e-6)
+    for stretch in (0.9, 1.1):
+        factor = af.detect(_scene(1.0, w, h, stretch=stretch), CENTRE, size)
+        ratio = math.log(factor) / math.log(stretch)
+        assert 0.4 < ratio < 1.3, (stretch, factor)
+    # a zoom changes the scale, not the ratio w/h: read at the scale filter's size, no aspect change
+    both = SizeFilter(TrackerConfig(scale_filter="dsst", scale_filter_aspect_weight=0.5))
+    both.initialize(_scene(1.0, w, h), CENTRE, size)
+    scale, aspect = both.detect(_scene(1.08, w, h), CENTRE, size)
+    assert 0.4 < math.log(scale) / math.log(1.08) < 1.3 and abs(math.log(aspect)) < 0.3 * math.log(1.08)
+    # relative to the ratio asked about: the same view asked at a ratio 5 % too small
+    asked = size * np.array([1.0 / math.sqrt(1.05), math.sqrt(1.05)])
+    assert af.detect(_scene(1.0, w, h), CENTRE, asked) == pytest.approx(1.05, abs=0.02)
+
+
 def test_the_filter_stays_finite_at_the_image_edge_and_for_tiny_boxes():
     img = _scene(1.0, 20, 12)
     sf = ScaleFilter()
@@ -93,10 +120,24 @@ def test_fused_size_blends_log_scales_and_keeps_the_heads_aspect():
     assert math.sqrt(bounded.prod()) == pytest.approx(1.05 * math.sqrt(previous.prod()))
 
 
+def test_fused_size_blends_log_aspects_with_the_aspect_filter():
+    previous, head = np.array([20.0, 10.0]), np.array([18.0, 12.0])
+    assert np.allclose(fused_size(previous, head, 1.0, 0.0, aspect_factor=1.3, aspect_weight=0.0), head)
+    full = fused_size(previous, head, 1.0, 0.0, aspect_factor=1.1, aspect_weight=1.0)
+    assert full[0] / full[1] == pytest.approx(1.1 * previous[0] / previous[1])
+    assert full.prod() == pytest.approx(head.prod())  # the scale stays the blended one (the head's here)
+    half = fused_size(previous, head, 1.1, 0.5, aspect_factor=1.1, aspect_weight=0.5)
+    assert half[0] / half[1] == pytest.approx(math.sqrt(1.1 * 2.0 * 1.5))
+    assert math.sqrt(half.prod()) == pytest.approx(math.sqrt(math.sqrt(head.prod()) * 1.1 * math.sqrt(previous.prod())))
+    bounded = fused_size(previous, head, 1.0, 0.0, aspect_factor=1.3, aspect_weight=1.0, max_aspect_change=1.05)
+    assert bounded[0] / bounded[1] == pytest.approx(1.05 * 2.0)
+
+
 @pytest.mark.parametrize(
     "field,value",
     [("scale_filter", "kcf"), ("scale_filter_weight", 1.5), ("scale_filter_scales", 16), ("scale_filter_scales", 1),
-     ("scale_filter_step", 1.0), ("scale_filter_rate", 0.0)],
+     ("scale_filter_step", 1.0), ("scale_filter_rate", 0.0), ("scale_filter_aspect_weight", -0.1),
+     ("scale_filter_aspect_weight", 1.01)],
 )
 def test_bad_scale_filter_settings_are_errors_naming_the_field(field, value):
     with pytest.raises(ConfigError, match=field):
@@ -122,9 +163,34 @@ def test_a_tracker_with_the_filter_follows_a_zoom_that_its_head_does_not_see(lit
         outs = [tr.track(f) for f in frames[1:]]
         tr.close()
         assert all(np.all(np.isfinite(o.box)) for o in outs)
-        assert tr.state.scale_filter is None or tr.state.scale_filter.size is not None
+        assert tr.state.scale_filter is None or tr.state.scale_filter.scale.size is not None
         return math.sqrt(float(np.prod(tr.state.target_sz)) / float(np.prod(box[2:])))
 
     filtered = final_scale(scale_filter="dsst", scale_filter_weight=1.0)
     assert abs(math.log(filtered) - 15 * math.log(1.01)) < 0.03, filtered
     assert final_scale() == pytest.approx(1.0, abs=1e-6)  # without it the size stays
+
+
+def test_a_tracker_with_the_aspect_filter_follows_a_stretch_that_its_head_does_not_see(lite0):
+    """As above, for the ratio w/h: the view stretches by 1.5 % a frame at constant area; with the
+    aspect filter alone deciding the aspect the box follows it, without it the aspect stays."""
+    pytest.importorskip("onnxruntime")
+    from test_track_speedpaths import light_config, random_net
+
+    from comet_tracker.track.tracker import Tracker
+
+    frames = [_scene(1.0, 24.0, 16.0, seed=3, stretch=1.015 ** t) for t in range(16)]
+    box = np.array([CENTRE[0] - 12.0, CENTRE[1] - 8.0, 24.0, 16.0])
+
+    def final_aspect(**cfg) -> float:
+        tr = Tracker(lite0, random_net("comet", seed=5),
+                     light_config(box_refinement_iter=0, num_init_random_boxes=0, scale_filter="dsst",
+                                  scale_filter_weight=0.0, **cfg))
+        tr.initialize(frames[0], box)
+        for f in frames[1:]:
+            assert np.all(np.isfinite(tr.track(f).box))
+        tr.close()
+        return float(tr.state.target_sz[0] / tr.state.target_sz[1]) / 1.5
+
+    assert abs(math.log(final_aspect(scale_filter_aspect_weight=1.0)) - 15 * math.log(1.015)) < 0.05
+    assert final_aspect() == pytest.approx(1.0, abs=1e-6)

@@ -337,8 +337,12 @@ class ExtensionsConfig:
             (``"none"``: the head alone, as in the paper).
         scale_filter_weight: the filter's share of the blended log scale (1: the filter's scale with
             the head's aspect ratio).
+        scale_filter_aspect_weight: with the filter on, the share of a second filter of the same kind
+            on the aspect ratio ``w/h`` (patches stretched at constant area) in the blended log aspect
+            (0: the head's aspect alone).
         scale_filter_scales, scale_filter_step, scale_filter_rate: the filter's scale count (odd),
-            the factor between neighbouring scales and its learning rate per confidently found frame.
+            the factor between neighbouring scales and its learning rate per confidently found frame
+            (the aspect filter's too).
 
     Asynchronous filter update (beyond the paper and ATOM; ``0`` is their behaviour)
         filter_update_delay: frames by which a filter CG result is applied late. ATOM (``0``) scores
@@ -428,6 +432,7 @@ class ExtensionsConfig:
     size_bias_correction: float = 0.0
     scale_filter: Literal["none", "dsst"] = "none"
     scale_filter_weight: float = 0.5
+    scale_filter_aspect_weight: float = 0.0
     scale_filter_scales: int = 17
     scale_filter_step: float = 1.02
     scale_filter_rate: float = 0.025
@@ -505,6 +510,8 @@ class ExtensionsConfig:
             raise ConfigError(f"scale_filter: expected 'none' or 'dsst', got {self.scale_filter!r}")
         if not (0.0 <= self.scale_filter_weight <= 1.0):
             raise ConfigError(f"scale_filter_weight: expected a value in [0, 1], got {self.scale_filter_weight!r}")
+        if not (0.0 <= self.scale_filter_aspect_weight <= 1.0):
+            raise ConfigError(f"scale_filter_aspect_weight: expected a value in [0, 1], got {self.scale_filter_aspect_weight!r}")
         _count("scale_filter_scales", self.scale_filter_scales, minimum=3)
         if self.scale_filter_scales % 2 == 0:
             raise ConfigError(f"scale_filter_scales: expected an odd count >= 3, got {self.scale_filter_scales!r}")

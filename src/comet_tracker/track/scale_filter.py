@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Any, Optional
+from typing import Any, Literal, Optional
 
 import cv2
 import numpy as np
@@ -35,7 +35,7 @@ import torch
 from .box_update import clamp_log
 from .config import TrackerConfig
 
-__all__ = ["ScaleFilter", "filtered_size", "fused_size", "make_scale_filter"]
+__all__ = ["ScaleFilter", "SizeFilter", "filtered_size", "fused_size", "make_scale_filter"]
 
 PADDING = 1.5  # patch side / target side at the current scale: the target's edges and a ring of background
 MODEL_AREA = 576.0  # px of the resampled patch (24 x 24 for a square target)
@@ -80,14 +80,17 @@ def _features(patches: np.ndarray) -> np.ndarray:
 class ScaleFilter:
     """The online scale filter of the module docstring, for one sequence."""
 
-    def __init__(self, scales: int = 17, step: float = 1.02, rate: float = 0.025) -> None:
+    def __init__(self, scales: int = 17, step: float = 1.02, rate: float = 0.025,
+                 axis: Literal["scale", "aspect"] = "scale") -> None:
         if scales < 3 or scales % 2 == 0:
             raise ValueError(f"scales: expected an odd count >= 3, got {scales}")
         if not (step > 1.0 and math.isfinite(step)):
             raise ValueError(f"step: expected a factor > 1, got {step}")
         if not (0.0 < rate <= 1.0):
             raise ValueError(f"rate: expected a value in (0, 1], got {rate}")
-        self.scales, self.step, self.rate = int(scales), float(step), float(rate)
+        if axis not in ("scale", "aspect"):
+            raise ValueError(f"axis: expected 'scale' or 'aspect', got {axis!r}")
+        self.scales, self.step, self.rate, self.axis = int(scales), float(step), float(rate), axis
         self.exponents = np.arange(scales, dtype=np.float64) - (scales - 1) / 2.0
         sigma = math.sqrt(scales) / 4.0  # DSST's label width, in scale steps
         label = np.exp(-0.5 * (self.exponents / sigma) ** 2)
@@ -98,12 +101,21 @@ class ScaleFilter:
         self._model_wh = (8, 8)
         self.size: Optional[np.ndarray] = None  # the size (w, h) the model was last fitted at
 
+    def _side_factors(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each patch's factors on the (padded) width and height: both ``step ** n`` on the scale axis;
+        ``sqrt(step ** n)`` and its inverse on the aspect axis (the ratio w/h changes by ``step ** n``
+        at constant area)."""
+        f = self.step ** self.exponents
+        if self.axis == "scale":
+            return f, f
+        return np.sqrt(f), 1.0 / np.sqrt(f)
+
     def _sample(self, image: np.ndarray, pos: np.ndarray, size: np.ndarray) -> np.ndarray:
-        """(scales, D) features of the patches about ``pos`` at ``size`` times each scale factor."""
+        """(scales, D) features of the patches about ``pos`` at ``size`` times each patch's factors."""
         mw, mh = self._model_wh
-        factors = self.step ** self.exponents
+        fx, fy = self._side_factors()
         side = np.asarray(size, dtype=np.float64) * PADDING
-        reach = 0.5 * side * factors[-1] + 2.0
+        reach = 0.5 * side * np.array([fx.max(), fy.max()]) + 2.0
         h, w = image.shape[:2]
         x0, y0 = int(max(0, math.floor(pos[0] - reach[0]))), int(max(0, math.floor(pos[1] - reach[1])))
         x1, y1 = int(min(w, math.ceil(pos[0] + reach[0]))), int(min(h, math.ceil(pos[1] + reach[1])))
@@ -115,10 +127,10 @@ class ScaleFilter:
             roi = cv2.cvtColor(roi, cv2.COLOR_RGB2GRAY) if roi.ndim == 3 else roi
             roi = roi.astype(np.float32)
         out = []
-        for f in factors:
-            sx, sy = side[0] * f / mw, side[1] * f / mh  # ROI px per model px
-            m = np.array([[sx, 0.0, pos[0] - x0 - 0.5 * side[0] * f + 0.5 * sx - 0.5],
-                          [0.0, sy, pos[1] - y0 - 0.5 * side[1] * f + 0.5 * sy - 0.5]])
+        for ax, ay in zip(fx, fy):
+            sx, sy = side[0] * ax / mw, side[1] * ay / mh  # ROI px per model px
+            m = np.array([[sx, 0.0, pos[0] - x0 - 0.5 * side[0] * ax + 0.5 * sx - 0.5],
+                          [0.0, sy, pos[1] - y0 - 0.5 * side[1] * ay + 0.5 * sy - 0.5]])
             patch = cv2.warpAffine(roi, m, (mw, mh), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                    borderMode=cv2.BORDER_REPLICATE)
             out.append(patch)
@@ -146,7 +158,8 @@ class ScaleFilter:
         self.size = np.asarray(size, dtype=np.float64).copy()
 
     def detect(self, image: np.ndarray, pos: np.ndarray, size: np.ndarray) -> float:
-        """The scale change (factor on ``size``) that the filter's response peaks at, about ``pos``."""
+        """The change that the filter's response peaks at, about ``pos``: the factor on ``size`` (scale
+        axis) or on its ratio w/h (aspect axis)."""
         if self._A is None or self._B is None:
             return 1.0
         Z = np.fft.fft(self._sample(image, pos, size), axis=0)
@@ -160,13 +173,44 @@ class ScaleFilter:
         return float(self.step ** n)
 
 
-def fused_size(previous: np.ndarray, head_size: np.ndarray, factor: float, weight: float,
-               max_scale_change: float = 0.0) -> np.ndarray:
-    """The target size from the head's ``head_size`` and the scale filter's ``factor`` on ``previous``.
+class SizeFilter:
+    """A sequence's online size estimate: the scale filter and, with ``aspect_weight > 0``, an aspect
+    filter of the same kind on the ratio w/h (at constant area), both fitted on the first frame's box."""
 
-    The scale ``sqrt(w*h)`` is the log-space blend ``weight * filter + (1 - weight) * head``; the aspect
-    ``w/h`` is the head's (the filter keeps the aspect it was given). With ``max_scale_change`` the
-    blended scale stays within that factor of ``previous``'s.
+    def __init__(self, cfg: TrackerConfig) -> None:
+        self.scale = ScaleFilter(cfg.scale_filter_scales, cfg.scale_filter_step, cfg.scale_filter_rate)
+        self.aspect = (ScaleFilter(cfg.scale_filter_scales, cfg.scale_filter_step, cfg.scale_filter_rate, axis="aspect")
+                       if cfg.scale_filter_aspect_weight > 0 else None)
+
+    def initialize(self, image: np.ndarray, pos: np.ndarray, size: np.ndarray) -> None:
+        for f in (self.scale, self.aspect):
+            if f is not None:
+                f.initialize(image, pos, size)
+
+    def detect(self, image: np.ndarray, pos: np.ndarray, size: np.ndarray) -> tuple[float, float]:
+        """(scale factor, aspect factor) about ``pos`` from ``size``; the aspect factor is 1 without its filter.
+
+        The aspect is read at the size the scale filter found: a stretched patch also matches a zoomed
+        target's edges along one axis, so on its own an aspect filter mistakes a zoom for a stretch."""
+        scale = self.scale.detect(image, pos, size)
+        aspect = self.aspect.detect(image, pos, np.asarray(size, dtype=np.float64) * scale) if self.aspect is not None else 1.0
+        return scale, aspect
+
+    def update(self, image: np.ndarray, pos: np.ndarray, size: np.ndarray) -> None:
+        for f in (self.scale, self.aspect):
+            if f is not None:
+                f.update(image, pos, size)
+
+
+def fused_size(previous: np.ndarray, head_size: np.ndarray, factor: float, weight: float,
+               max_scale_change: float = 0.0, aspect_factor: float = 1.0, aspect_weight: float = 0.0,
+               max_aspect_change: float = 0.0) -> np.ndarray:
+    """The target size from the head's ``head_size`` and the filters' factors on ``previous``.
+
+    The scale ``sqrt(w*h)`` is the log-space blend ``weight * filter + (1 - weight) * head``, the aspect
+    ``w/h`` likewise with ``aspect_weight`` and the aspect filter's ``aspect_factor`` (``aspect_weight``
+    0: the head's aspect). With ``max_scale_change`` (``max_aspect_change``) the blended scale
+    (aspect) stays within that factor of ``previous``'s.
     """
     previous = np.asarray(previous, dtype=np.float64)
     head_size = np.asarray(head_size, dtype=np.float64)
@@ -174,24 +218,33 @@ def fused_size(previous: np.ndarray, head_size: np.ndarray, factor: float, weigh
     log_head = 0.5 * float(np.log(head_size).sum())
     log_scale = clamp_log(weight * (log_prev + math.log(factor)) + (1.0 - weight) * log_head, log_prev,
                           max_scale_change)
-    return head_size * math.exp(log_scale - log_head)
+    size = head_size * math.exp(log_scale - log_head)
+    if aspect_weight <= 0.0:
+        return size
+    aspect_prev = float(np.log(previous[0] / previous[1]))
+    aspect_head = float(np.log(head_size[0] / head_size[1]))
+    aspect = clamp_log(aspect_weight * (aspect_prev + math.log(aspect_factor)) + (1.0 - aspect_weight) * aspect_head,
+                       aspect_prev, max_aspect_change)
+    k = math.exp(0.5 * (aspect - aspect_head))  # at the blended scale: w *= k, h /= k
+    return size * np.array([k, 1.0 / k])
 
 
-def make_scale_filter(cfg: TrackerConfig, image: np.ndarray, pos: np.ndarray, size: np.ndarray) -> Optional[ScaleFilter]:
-    """The sequence's scale filter fitted on the first frame, or None when ``cfg.scale_filter`` is off."""
+def make_scale_filter(cfg: TrackerConfig, image: np.ndarray, pos: np.ndarray, size: np.ndarray) -> Optional[SizeFilter]:
+    """The sequence's size filter fitted on the first frame, or None when ``cfg.scale_filter`` is off."""
     if cfg.scale_filter == "none":
         return None
-    sf = ScaleFilter(cfg.scale_filter_scales, cfg.scale_filter_step, cfg.scale_filter_rate)
+    sf = SizeFilter(cfg)
     sf.initialize(image, pos, size)
     return sf
 
 
 def filtered_size(st: Any, cfg: TrackerConfig, image: np.ndarray, previous: np.ndarray, learn: bool) -> np.ndarray:
-    """One frame's size from the head's (``st.target_sz``, just refined from ``previous``) and the scale
-    filter's estimate at ``st.pos``; with ``learn`` (a confidently found frame) the filter is then
+    """One frame's size from the head's (``st.target_sz``, just refined from ``previous``) and the size
+    filter's estimate at ``st.pos``; with ``learn`` (a confidently found frame) the filters are then
     updated at the new size."""
-    factor = st.scale_filter.detect(image, st.pos, previous)
-    size = fused_size(previous, st.target_sz, factor, cfg.scale_filter_weight, cfg.max_scale_change)
+    factor, aspect = st.scale_filter.detect(image, st.pos, previous)
+    size = fused_size(previous, st.target_sz, factor, cfg.scale_filter_weight, cfg.max_scale_change,
+                      aspect, cfg.scale_filter_aspect_weight, cfg.max_aspect_change)
     if learn:
         st.scale_filter.update(image, st.pos, size)
     return size

@@ -19,7 +19,7 @@ from ..geometry import CropTransform
 from .camera_motion import CameraMotionEstimator, MotionEstimate
 from .classifier import OnlineClassifier
 from .lookalikes import LastSeen
-from .scale_filter import ScaleFilter
+from .scale_filter import SizeFilter
 from .state_model import StateEvidence
 
 __all__ = ["SequenceState"]
@@ -65,7 +65,7 @@ class SequenceState:
     lost_frames: int = 0  # consecutive frames the target has not been found
     held_box: Optional[np.ndarray] = None  # the box reported while the target is lost
     last_seen: Optional[LastSeen] = None  # the last confidently tracked frame (redetect_lookalike_check)
-    scale_filter: Optional[ScaleFilter] = None  # the online scale estimate (scale_filter)
+    scale_filter: Optional[SizeFilter] = None  # the online size estimate (scale_filter)
 
     def search_transform(self) -> CropTransform:
         """This frame's search crop: centred on ``pos``, ``crop_size x target_scale`` image px, resized to ``crop_size``."""
