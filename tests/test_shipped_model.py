@@ -54,6 +54,7 @@ def test_the_fast_preset_is_the_same_head_on_a_smaller_search_crop():
     assert cfg.box_refinement_iter == 1 and cfg.camera_motion_compensation and cfg.redetection
     assert cfg.max_scale_change == 1.05  # the head's card settings apply under the preset's
     assert cfg.scale_filter == "dsst" and cfg.scale_filter_weight == 0.5
+    assert cfg.scale_filter_aspect_weight == 0.0  # the aspect filter lost on the selection set for this preset
     frames, box = _small_target_clip(4)
     tracker.initialize(frames[0], box)
     assert tracker.crop_size == 128
@@ -92,6 +93,7 @@ def test_shipped_model_carries_its_tracker_settings_and_overrides_win():
     # the zoo entry's drone-video settings come with the name; the head file alone keeps the paper's
     assert by_name.config.out_of_view_veto and not by_path.config.out_of_view_veto
     assert (by_name.config.scale_filter, by_name.config.scale_filter_weight) == ("dsst", 0.5)
+    assert by_name.config.scale_filter_aspect_weight == 0.25  # the aspect filter too (last section of the card)
     assert by_path.config.scale_filter == "none"  # the head alone sizes the box, as in the paper
     paper = load_tracker("comet-lite0", max_scale_change=0.0, max_aspect_change=0.0)
     assert (paper.config.max_scale_change, paper.config.max_aspect_change) == (0.0, 0.0)

@@ -94,7 +94,7 @@ _R50_BACKBONE_HINT = (
 
 
 def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, state_file: Optional[str] = None,
-                 ring_tiles: int = 0, scale_filter_weight: float = 0.0) -> ZooEntry:
+                 ring_tiles: int = 0, scale_filter_weight: float = 0.0, aspect_weight: float = 0.0) -> ZooEntry:
     """A preset of the bundled comet-lite0 head: its tracker settings differ, the file is the same.
 
     Beyond the paper, for drone video (README "Drone video"): camera-motion compensation and
@@ -102,7 +102,8 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
     (chosen on six other generated clips, ``synth --seed 900``), ``ring_tiles`` re-detection tiles
     around the lost position per lost frame (chosen on the five held-out training videos with
     ``occlusion=20``), the online scale filter blended in with ``scale_filter_weight`` (0: off; chosen
-    on those five videos and the six generated clips), and the calibrated lost state of
+    on those five videos and the six generated clips) with the aspect filter's share ``aspect_weight``
+    (``scale_filter_aspect_weight``; chosen on the same two sets), and the calibrated lost state of
     ``state_file``. For speed (README "Speed"):
     a ``crop`` px search crop covering ``crop / 288`` of the paper's search area of 5 target sizes,
     so the target keeps the pixel size the head was trained at and only the context shrinks (the
@@ -110,7 +111,8 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
     steps instead of 5; chosen on the five held-out training videos (the cards). README "Speed" lists
     the ``--set`` values that restore the paper's tracker.
     """
-    scale = {"scale_filter": "dsst", "scale_filter_weight": float(scale_filter_weight)} if scale_filter_weight > 0 else {}
+    scale = ({"scale_filter": "dsst", "scale_filter_weight": float(scale_filter_weight),
+              "scale_filter_aspect_weight": float(aspect_weight)} if scale_filter_weight > 0 else {})
     return ZooEntry(
         name=name,
         description=description,
@@ -137,6 +139,7 @@ ZOO: dict[str, ZooEntry] = {
             "comet-lite0",
             "COMET (MSAF + BAM + IoU/CLE heads) on EfficientNet-Lite0; the default, laptop-CPU model",
             crop=192, refinement_steps=2, state_file="comet-lite0.state.json", ring_tiles=2, scale_filter_weight=0.5,
+            aspect_weight=0.25,
         ),
         _comet_lite0(
             "comet-lite0-fast",

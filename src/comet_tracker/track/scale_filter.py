@@ -20,7 +20,14 @@ Method (Danelljan et al.'s discriminative scale space tracker, on gradient-histo
 4. In a new frame the response ``ifft(sum_d conj(A_d) Z_d / (B + lambda))`` peaks at the scale change;
    the peak's neighbours refine it by a parabola, so the estimate is not limited to the grid.
 
-Costs about a millisecond per frame (``scales`` small warps and one FFT of ``scales x D``).
+The same filter on an aspect axis (``axis="aspect"``: patch sides ``sqrt(step ** n)`` and
+``1 / sqrt(step ** n)`` times the current ones, the ratio w/h changing at constant area) measures a
+change of the target's shape; :class:`SizeFilter` reads it after the scale, at the scale filter's size
+(``scale_filter_aspect_weight``).
+
+Costs about half a millisecond per axis and frame on a 2-core AMD EPYC (detection and update: two
+passes of ``scales`` small warps, the features and one FFT of ``scales x D``;
+``benchmarks/scale_filter_cost.py``).
 """
 from __future__ import annotations
 
