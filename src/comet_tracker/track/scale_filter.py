@@ -25,8 +25,8 @@ The same filter on an aspect axis (``axis="aspect"``: patch sides ``sqrt(step **
 change of the target's shape; :class:`SizeFilter` reads it after the scale, at the scale filter's size
 (``scale_filter_aspect_weight``).
 
-Costs about half a millisecond per axis and frame on a 2-core AMD EPYC (detection and update: two
-passes of ``scales`` small warps, the features and one FFT of ``scales x D``;
+Costs about 1.2 ms of CPU per axis on a frame that detects and updates (2-core AMD EPYC; each pass
+is ``scales`` small warps, the features and one FFT of ``scales x D``;
 ``benchmarks/scale_filter_cost.py``).
 """
 from __future__ import annotations
