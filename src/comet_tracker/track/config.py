@@ -394,6 +394,9 @@ class ExtensionsConfig:
             least ``redetect_min_iou`` for the target's box there (look-alikes abound in aerial
             video); the tracker then jumps to it and reports ``uncertain`` for that frame.
             ``False`` is the paper's behaviour (a local search only).
+        redetect_min_agreement: a confirmed re-detection candidate must also correlate (normalised
+            cross-correlation of its grey box) with the first frame's or the latest confidently tracked
+            template at least this much (0: no such check, any value <= -1 neither).
         redetect_lookalike_check: reject a re-detection candidate that was already a separate
             target-like object in the last confidently tracked frame (:mod:`comet_tracker.track.lookalikes`:
             the candidate's place is mapped back with the camera's motion since; the classifier scores
@@ -454,6 +457,7 @@ class ExtensionsConfig:
     redetect_ring_min_score: float = 0.45
     redetect_min_score: float = 0.35
     redetect_min_iou: float = 0.6
+    redetect_min_agreement: float = 0.0
     redetect_lookalike_check: bool = False
     redetect_lookalike_ratio: float = 0.6
     redetect_lookalike_radius: float = 1.5
@@ -481,6 +485,8 @@ class ExtensionsConfig:
         _count("redetect_ring_tiles", self.redetect_ring_tiles, minimum=0)
         if not (math.isfinite(float(self.redetect_lookalike_radius)) and self.redetect_lookalike_radius > 0):
             raise ConfigError(f"redetect_lookalike_radius: expected a positive number, got {self.redetect_lookalike_radius!r}")
+        if not (math.isfinite(float(self.redetect_min_agreement)) and -1.0 <= self.redetect_min_agreement <= 1.0):
+            raise ConfigError(f"redetect_min_agreement: expected a value in [-1, 1], got {self.redetect_min_agreement!r}")
         for name in ("redetect_min_score", "redetect_min_iou", "redetect_ring_min_score", "redetect_lookalike_ratio"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):

@@ -20,7 +20,10 @@ with ``redetect_on_state``, frames the state model disbelieves) the tracker call
   tiles, the tracker's own stages on a search crop (backbone, online classifier and, with a head,
   Algorithm 2), all of which must accept the candidate.
 
-With ``redetect_lookalike_check`` the confirmed candidates are tried best first and one that was a
+With ``redetect_min_agreement`` a candidate must also look like the target pixel for pixel
+(:func:`template_agreement`: the grey box against the first and the latest templates): the classifier
+and the head see a few-pixel target through stride-16 features and accept a same-coloured object of
+another texture. With ``redetect_lookalike_check`` the confirmed candidates are tried best first and one that was a
 separate object beside the target in the last confidently tracked frame is refused
 (:mod:`comet_tracker.track.lookalikes`). :func:`jump_to` then moves the tracker there. The templates are grey patches of frames
 (:func:`grey_patch`), kept in the tracker's ``SequenceState`` (``redetect_template``, ``recent_template``).
@@ -38,13 +41,14 @@ from ..geometry import CropTransform, sample_crop
 from .box_update import predicted_iou
 from .boxes import clamp_position
 from .lookalikes import was_there_before
+from .state_model import patch_correlation
 
 if TYPE_CHECKING:  # pragma: no cover
     from .sequence_state import SequenceState
     from .tracker import Tracker
 
 __all__ = ["RECENT_TEMPLATE_EVERY", "COARSE_TEMPLATE_SIDE", "Found", "grey_patch", "template_candidates",
-           "ring_offsets", "ring_candidates", "redetect", "jump_to"]
+           "ring_offsets", "ring_candidates", "template_agreement", "redetect", "jump_to"]
 
 RECENT_TEMPLATE_EVERY = 10  # frames between refreshes of the re-detection's recent template
 COARSE_TEMPLATE_SIDE = 6.0  # px: the re-detection's coarse search runs at the scale that gives the template this short side
@@ -144,6 +148,15 @@ def ring_candidates(st: "SequenceState", count: int, redetect_after: int) -> lis
     return [tiles[(start + k) % len(tiles)] for k in range(min(count, len(tiles)))]
 
 
+def template_agreement(img: np.ndarray, st: "SequenceState", pos: np.ndarray, size: np.ndarray) -> float:
+    """How much a candidate box (centre ``pos``, ``size``) looks like the target: the best normalised
+    cross-correlation of its grey pixels with the first frame's template and the latest confidently
+    tracked one (each at that template's shape), -1 when no patch can be cut."""
+    patch = grey_patch(img, np.concatenate([np.asarray(pos, dtype=np.float64) - size / 2.0, size]))
+    scores = [patch_correlation(patch, t) for t in (st.redetect_template, st.recent_template)]
+    return max((v for v in scores if v is not None), default=-1.0)
+
+
 def redetect(tracker: "Tracker", img: np.ndarray) -> Optional[Found]:
     """Coarse-to-fine search of the whole frame ``img`` for ``tracker``'s lost target (module docstring).
 
@@ -184,6 +197,8 @@ def redetect(tracker: "Tracker", img: np.ndarray) -> Optional[Found]:
             if box is None or predicted_iou(result.score) < cfg.redetect_min_iou:
                 continue
             pos, size = box[:2] + box[2:] / 2.0, np.maximum(box[2:], 1.0)
+        if cfg.redetect_min_agreement > 0 and template_agreement(img, st, pos, size) < cfg.redetect_min_agreement:
+            continue  # the classifier and the head accept a same-coloured object; its pixels are not the target's
         confirmed.append((clamp_position(st, pos), float(loc.score), size))
     confirmed.sort(key=lambda c: -c[1])
     for found in confirmed:
