@@ -56,7 +56,9 @@ def _cell_offsets(n: int, h: int, w: int) -> np.ndarray:
     """(n*h*w,) int64: each pixel's first histogram slot, ``(patch * cells + cell) * BINS``, for patches (n, h, w)."""
     ch, cw = h // CELL, w // CELL
     cell = (np.arange(h) // CELL)[:, None] * cw + (np.arange(w) // CELL)[None, :]
-    return ((np.arange(n)[:, None, None] * (ch * cw) + cell) * BINS).ravel()
+    offsets = ((np.arange(n)[:, None, None] * (ch * cw) + cell) * BINS).ravel()
+    offsets.setflags(write=False)  # cached and shared between calls
+    return offsets
 
 
 def _features(patches: np.ndarray) -> np.ndarray:
