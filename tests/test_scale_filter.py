@@ -137,7 +137,7 @@ def test_fused_size_blends_log_aspects_with_the_aspect_filter():
     "field,value",
     [("scale_filter", "kcf"), ("scale_filter_weight", 1.5), ("scale_filter_scales", 16), ("scale_filter_scales", 1),
      ("scale_filter_step", 1.0), ("scale_filter_rate", 0.0), ("scale_filter_aspect_weight", -0.1),
-     ("scale_filter_aspect_weight", 1.01)],
+     ("scale_filter_aspect_weight", 1.01), ("scale_filter_aspect_scales", 8), ("scale_filter_aspect_scales", 1)],
 )
 def test_bad_scale_filter_settings_are_errors_naming_the_field(field, value):
     with pytest.raises(ConfigError, match=field):

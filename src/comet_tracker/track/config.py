@@ -340,6 +340,8 @@ class ExtensionsConfig:
         scale_filter_aspect_weight: with the filter on, the share of a second filter of the same kind
             on the aspect ratio ``w/h`` (patches stretched at constant area) in the blended log aspect
             (0: the head's aspect alone).
+        scale_filter_aspect_scales: the aspect filter's sample count (odd; its step and rate are the
+            scale filter's).
         scale_filter_scales, scale_filter_step, scale_filter_rate: the filter's scale count (odd),
             the factor between neighbouring scales and its learning rate per confidently found frame
             (the aspect filter's too).
@@ -436,6 +438,7 @@ class ExtensionsConfig:
     scale_filter: Literal["none", "dsst"] = "none"
     scale_filter_weight: float = 0.5
     scale_filter_aspect_weight: float = 0.0
+    scale_filter_aspect_scales: int = 17
     scale_filter_scales: int = 17
     scale_filter_step: float = 1.02
     scale_filter_rate: float = 0.025
@@ -518,9 +521,10 @@ class ExtensionsConfig:
             raise ConfigError(f"scale_filter_weight: expected a value in [0, 1], got {self.scale_filter_weight!r}")
         if not (0.0 <= self.scale_filter_aspect_weight <= 1.0):
             raise ConfigError(f"scale_filter_aspect_weight: expected a value in [0, 1], got {self.scale_filter_aspect_weight!r}")
-        _count("scale_filter_scales", self.scale_filter_scales, minimum=3)
-        if self.scale_filter_scales % 2 == 0:
-            raise ConfigError(f"scale_filter_scales: expected an odd count >= 3, got {self.scale_filter_scales!r}")
+        for name in ("scale_filter_scales", "scale_filter_aspect_scales"):
+            _count(name, getattr(self, name), minimum=3)
+            if getattr(self, name) % 2 == 0:
+                raise ConfigError(f"{name}: expected an odd count >= 3, got {getattr(self, name)!r}")
         if not (1.0 < self.scale_filter_step <= 1.2):
             raise ConfigError(f"scale_filter_step: expected a factor in (1, 1.2], got {self.scale_filter_step!r}")
         if not (0.0 < self.scale_filter_rate <= 1.0):

@@ -188,7 +188,7 @@ class SizeFilter:
 
     def __init__(self, cfg: TrackerConfig) -> None:
         self.scale = ScaleFilter(cfg.scale_filter_scales, cfg.scale_filter_step, cfg.scale_filter_rate)
-        self.aspect = (ScaleFilter(cfg.scale_filter_scales, cfg.scale_filter_step, cfg.scale_filter_rate, axis="aspect")
+        self.aspect = (ScaleFilter(cfg.scale_filter_aspect_scales, cfg.scale_filter_step, cfg.scale_filter_rate, axis="aspect")
                        if cfg.scale_filter_aspect_weight > 0 else None)
 
     def initialize(self, image: np.ndarray, pos: np.ndarray, size: np.ndarray) -> None:
