@@ -2,7 +2,7 @@
 
 One frame of the filter is ``SizeFilter.detect`` (at the previous size) and, on a confidently found
 frame, ``SizeFilter.update`` (at the new size): the scale axis alone (the zoo presets) and with the
-aspect axis (``scale_filter_aspect_weight > 0``), on frames of a generated 1280x720 clip, at target
+aspect axis (``scale_filter_aspect_weight > 0``, with 17 or 9 samples), on frames of a generated 1280x720 clip, at target
 sizes from 8 to 64 px, interleaved over rounds so that a machine's drift hits every variant alike.
 
     python benchmarks/scale_filter_cost.py [--rounds 5] [--calls 200]
@@ -32,7 +32,9 @@ def main(argv: list[str] | None = None) -> int:
     img = seq.loader(1)
     pos = seq.boxes[0, :2] + seq.boxes[0, 2:] / 2.0
     variants = {"scale": TrackerConfig(scale_filter="dsst"),
-                "scale + aspect": TrackerConfig(scale_filter="dsst", scale_filter_aspect_weight=0.5)}
+                "scale + aspect": TrackerConfig(scale_filter="dsst", scale_filter_aspect_weight=0.5),
+                "scale + aspect (9 samples)": TrackerConfig(scale_filter="dsst", scale_filter_aspect_weight=0.5,
+                                                            scale_filter_aspect_scales=9)}
     print(f"{cpu_model()}; thread CPU ms per frame (detect + update), median of {args.rounds} rounds")
     for side in (8.0, 24.0, 64.0):
         size = np.array([side * 1.5, side])
