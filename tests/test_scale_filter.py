@@ -97,9 +97,10 @@ def test_the_aspect_filter_measures_a_stretch_and_not_a_zoom(w, h):
     assert af.detect(_scene(1.0, w, h), CENTRE, asked) == pytest.approx(1.05, abs=0.02)
 
 
-def test_the_filter_stays_finite_at_the_image_edge_and_for_tiny_boxes():
+@pytest.mark.parametrize("axis", ["scale", "aspect"])
+def test_the_filter_stays_finite_at_the_image_edge_and_for_tiny_boxes(axis):
     img = _scene(1.0, 20, 12)
-    sf = ScaleFilter()
+    sf = ScaleFilter(axis=axis)
     sf.initialize(img, np.array([1.0, 1.0]), np.array([1.0, 1.0]))
     factor = sf.detect(img, np.array([-50.0, 399.0]), np.array([3.0, 2.0]))
     assert math.isfinite(factor) and 1 / 1.2 < factor < 1.2
