@@ -490,7 +490,8 @@ class ExtensionsConfig:
             raise ConfigError(f"redetect_lookalike_radius: expected a positive number, got {self.redetect_lookalike_radius!r}")
         if not (math.isfinite(float(self.redetect_min_agreement)) and -1.0 <= self.redetect_min_agreement <= 1.0):
             raise ConfigError(f"redetect_min_agreement: expected a value in [-1, 1], got {self.redetect_min_agreement!r}")
-        for name in ("redetect_min_score", "redetect_min_iou", "redetect_ring_min_score", "redetect_lookalike_ratio"):
+        for name in ("redetect_min_score", "redetect_min_iou", "redetect_ring_min_score", "redetect_lookalike_ratio",
+                     "scale_filter_weight", "scale_filter_aspect_weight"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise ConfigError(f"{name}: expected a value in [0, 1], got {getattr(self, name)!r}")
@@ -517,10 +518,6 @@ class ExtensionsConfig:
             raise ConfigError(f"size_bias_correction: expected a log-scale offset in [-0.5, 0.5], got {self.size_bias_correction!r}")
         if self.scale_filter not in ("none", "dsst"):
             raise ConfigError(f"scale_filter: expected 'none' or 'dsst', got {self.scale_filter!r}")
-        if not (0.0 <= self.scale_filter_weight <= 1.0):
-            raise ConfigError(f"scale_filter_weight: expected a value in [0, 1], got {self.scale_filter_weight!r}")
-        if not (0.0 <= self.scale_filter_aspect_weight <= 1.0):
-            raise ConfigError(f"scale_filter_aspect_weight: expected a value in [0, 1], got {self.scale_filter_aspect_weight!r}")
         for name in ("scale_filter_scales", "scale_filter_aspect_scales"):
             _count(name, getattr(self, name), minimum=3)
             if getattr(self, name) % 2 == 0:
