@@ -191,10 +191,14 @@ class SizeFilter:
         self.aspect = (ScaleFilter(cfg.scale_filter_aspect_scales, cfg.scale_filter_step, cfg.scale_filter_rate, axis="aspect")
                        if cfg.scale_filter_aspect_weight > 0 else None)
 
+    @property
+    def axes(self) -> tuple[ScaleFilter, ...]:
+        """The filters in use: the scale filter, then the aspect filter when there is one."""
+        return (self.scale,) if self.aspect is None else (self.scale, self.aspect)
+
     def initialize(self, image: np.ndarray, pos: np.ndarray, size: np.ndarray) -> None:
-        for f in (self.scale, self.aspect):
-            if f is not None:
-                f.initialize(image, pos, size)
+        for f in self.axes:
+            f.initialize(image, pos, size)
 
     def detect(self, image: np.ndarray, pos: np.ndarray, size: np.ndarray) -> tuple[float, float]:
         """(scale factor, aspect factor) about ``pos`` from ``size``; the aspect factor is 1 without its filter.
@@ -206,9 +210,8 @@ class SizeFilter:
         return scale, aspect
 
     def update(self, image: np.ndarray, pos: np.ndarray, size: np.ndarray) -> None:
-        for f in (self.scale, self.aspect):
-            if f is not None:
-                f.update(image, pos, size)
+        for f in self.axes:
+            f.update(image, pos, size)
 
 
 def fused_size(previous: np.ndarray, head_size: np.ndarray, factor: float, weight: float,
