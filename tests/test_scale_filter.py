@@ -63,6 +63,26 @@ def test_the_features_are_the_documented_cell_histograms_and_means():
         np.testing.assert_allclose(got, _reference_features(patches.astype(np.float32)), atol=1e-5)
 
 
+def _at_offset(x: np.ndarray, offset: int) -> np.ndarray:
+    """A copy of ``x`` starting ``offset`` bytes into a fresh buffer (another memory alignment)."""
+    buf = np.empty(x.nbytes + 128, dtype=np.uint8)
+    y = np.frombuffer(buf[offset:offset + x.nbytes].data, dtype=x.dtype).reshape(x.shape)
+    y[...] = x
+    return y
+
+
+def test_the_features_have_the_same_bits_wherever_the_patches_lie_in_memory():
+    """Bit-identical at every alignment (OpenCV's magnitude was not: its last bit followed the buffer's
+    alignment, and through the filter the tracker's boxes differed between processes on the same input)."""
+    rng = np.random.default_rng(5)
+    patches = (rng.random((17, 16, 36)) * 255).astype(np.float32)
+    want = _features(patches)
+    for offset in (0, 4, 8, 12, 16, 20, 24, 28, 32, 36, 40, 44, 48, 52, 56, 60):
+        keep = [np.empty(k) for k in range(1, 1 + offset // 4)]  # move the allocator's next blocks too
+        np.testing.assert_array_equal(_features(_at_offset(patches, offset)), want, err_msg=f"offset {offset}")
+        del keep
+
+
 @pytest.mark.parametrize("w,h", [(20.0, 12.0), (60.0, 40.0)])
 def test_the_filter_measures_a_zoom_of_the_view(w, h):
     size = np.array([w, h])

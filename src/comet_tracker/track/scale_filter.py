@@ -10,7 +10,8 @@ Method (Danelljan et al.'s discriminative scale space tracker, on gradient-histo
 
 1. At the target's centre, ``scales`` patches are cut whose sides are the target's size times
    ``PADDING`` times ``step ** n``, ``n = -(scales-1)/2 .. (scales-1)/2``, each resampled to one model
-   size (the padded target's aspect, ``MODEL_AREA`` px) by one affine warp of a grey ROI.
+   size (the padded target's aspect, ``MODEL_AREA`` px) from a grey ROI, all of them by one bilinear
+   ``cv2.remap`` (one call instead of one affine warp per patch).
 2. Each patch becomes one feature vector: 9-bin unsigned gradient-orientation histograms over
    ``CELL`` x ``CELL`` cells (magnitude-weighted, each cell L2-normalised and clipped at 0.2, as in HOG)
    plus the cell's mean intensity; the vectors are stacked over scales and weighted by a Hann window.
@@ -26,7 +27,7 @@ change of the target's shape; :class:`SizeFilter` reads it after the scale, at t
 (``scale_filter_aspect_weight``).
 
 Costs about 1.2 ms of CPU per axis on a frame that detects and updates (2-core AMD EPYC; each pass
-is ``scales`` small warps, the features and one FFT of ``scales x D``;
+is one remap of ``scales`` small patches, the features and one FFT of ``scales x D``;
 ``benchmarks/scale_filter_cost.py``).
 """
 from __future__ import annotations
@@ -65,7 +66,9 @@ def _features(patches: np.ndarray) -> np.ndarray:
     """Grey float32 patches (S, H, W), sides multiples of CELL -> (S, D): cell histograms and intensities.
 
     Vectorised for a per-frame budget: the gradient angle comes from torch's SIMD ``atan2`` (numpy's
-    float32 one is ~10x slower on AVX2 CPUs), the cell means from one area resize.
+    float32 one is ~10x slower on AVX2 CPUs), the cell means from one area resize. Every step gives
+    the same bits wherever the arrays lie in memory (tests/test_scale_filter.py), so a tracker's boxes
+    repeat exactly from process to process.
     """
     patches = np.ascontiguousarray(patches, dtype=np.float32)
     n, h, w = patches.shape
@@ -73,7 +76,10 @@ def _features(patches: np.ndarray) -> np.ndarray:
     gy = np.zeros_like(patches)
     np.subtract(patches[:, :, 2:], patches[:, :, :-2], out=gx[:, :, 1:-1])  # central differences
     np.subtract(patches[:, 2:, :], patches[:, :-2, :], out=gy[:, 1:-1, :])  # (the border stays 0)
-    mag = cv2.magnitude(gx.reshape(n * h, w), gy.reshape(n * h, w))
+    # sqrt(gx^2 + gy^2) in numpy, whose elementwise float32 ops round the same at any address; OpenCV's
+    # cv2.magnitude was measured to differ in the last bit with the buffers' alignment, which made the
+    # filter, and so the tracker's boxes, differ between processes on the same input
+    mag = np.sqrt(gx * gx + gy * gy)
     angle = torch.atan2(torch.from_numpy(gy), torch.from_numpy(gx)).numpy()  # (-pi, pi]
     b = np.floor(angle * np.float32(BINS / math.pi)).astype(np.int64)  # -BINS .. BINS
     b %= BINS  # unsigned orientation: opposite gradients share a bin
@@ -135,15 +141,18 @@ class ScaleFilter:
             roi = image[y0:y1, x0:x1]
             roi = cv2.cvtColor(roi, cv2.COLOR_RGB2GRAY) if roi.ndim == 3 else roi
             roi = roi.astype(np.float32)
-        out = []
-        for ax, ay in zip(fx, fy):
-            sx, sy = side[0] * ax / mw, side[1] * ay / mh  # ROI px per model px
-            m = np.array([[sx, 0.0, pos[0] - x0 - 0.5 * side[0] * ax + 0.5 * sx - 0.5],
-                          [0.0, sy, pos[1] - y0 - 0.5 * side[1] * ay + 0.5 * sy - 0.5]])
-            patch = cv2.warpAffine(roi, m, (mw, mh), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                   borderMode=cv2.BORDER_REPLICATE)
-            out.append(patch)
-        x = _features(np.stack(out)).astype(np.float64)
+        # every patch's pixel centres in ROI px, all patches stacked in one map: one remap call
+        sx, sy = side[0] * fx / mw, side[1] * fy / mh  # ROI px per model px, per patch
+        tx = pos[0] - x0 - 0.5 * side[0] * fx + 0.5 * sx - 0.5
+        ty = pos[1] - y0 - 0.5 * side[1] * fy + 0.5 * sy - 0.5
+        S = len(fx)
+        map_x = np.empty((S, mh, mw), dtype=np.float32)
+        map_y = np.empty((S, mh, mw), dtype=np.float32)
+        map_x[...] = (sx[:, None] * np.arange(mw) + tx[:, None])[:, None, :]
+        map_y[...] = (sy[:, None] * np.arange(mh) + ty[:, None])[:, :, None]
+        patches = cv2.remap(roi, map_x.reshape(S * mh, mw), map_y.reshape(S * mh, mw), cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_REPLICATE).reshape(S, mh, mw)
+        x = _features(patches).astype(np.float64)
         return (x - x.mean(axis=0, keepdims=True)) * self._window[:, None]
 
     def initialize(self, image: np.ndarray, pos: np.ndarray, size: np.ndarray) -> None:
