@@ -390,6 +390,12 @@ def test_runs_of_the_comet_family_tracker_use_distinct_seeds(folder_data, tmp_pa
     d = tmp_path / "out" / "cls"
     assert not np.array_equal(read_boxes(d / "a" / "a_001.txt"), read_boxes(d / "a" / "a_002.txt"))
     assert score_tracker(d, seqs).overall.precision_score > 0.9
+    # a seed override is the first run's seed (a replicate with other draws), not dropped: seed=1's
+    # run 1 is the default's run 2
+    shifted = TrackerSpec("comet", "comet-lite0", overrides=(("use_iou_net", False), ("seed", 1)))
+    assert shifted.base_seed == 1 and spec.base_seed == 0
+    evaluate(seqs, shifted, tmp_path / "out1", tracker_name="cls", runs=1, progress=None)
+    np.testing.assert_array_equal(read_boxes(tmp_path / "out1" / "cls" / "a.txt"), read_boxes(d / "a" / "a_002.txt"))
 
 
 def test_cli_eval_set_overrides_reach_the_tracker_and_are_recorded(folder_data, tmp_path, capsys):
@@ -401,6 +407,10 @@ def test_cli_eval_set_overrides_reach_the_tracker_and_are_recorded(folder_data, 
     assert settings["overrides"] == {"use_iou_net": False, "lost_motion_model": "constant_velocity"}
     resolved = json.loads((d / "tracker_config.json").read_text())
     assert resolved["algorithm"]["use_iou_net"] is False and resolved["extensions"]["lost_motion_model"] == "constant_velocity"
+    assert settings["seeds"] == [0]
+    assert _eval(folder_data, tmp_path / "o4", "--sequences", "a", "--set", "use_iou_net=false", "--set", "seed=3",
+                 "--runs", "2", tracker="comet-lite0") == 0
+    assert json.loads((tmp_path / "o4" / "comet-lite0" / "settings.json").read_text())["seeds"] == [3, 4]
     capsys.readouterr()
     # other overrides into the same folder would mix results: refused
     assert _eval(folder_data, out, "--sequences", "a", "--set", "use_iou_net=false", tracker="comet-lite0") == 1

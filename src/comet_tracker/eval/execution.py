@@ -224,7 +224,7 @@ def record_startup(folder: str | Path, seconds: float, where: str) -> None:
 def _execute(task: Task, factory: Callable[[], Any], seeded: bool) -> Outcome:
     seq = task.sequence
     try:
-        seed = task.run - 1
+        seed = getattr(factory, "base_seed", 0) + task.run - 1
         startup = warm_up(factory, seq)
         if seeded:
             _seed(seed)

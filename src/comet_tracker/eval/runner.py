@@ -17,8 +17,9 @@ seconds, the initialisation frame excluded), ``init_ms`` (the first frame's init
 
 ``--runs K`` repeats stochastic trackers (the COMET family and ATOM: their first-frame augmentation
 and sampling are random) K times into got10k's layout ``<seq>/<seq>_001.txt`` ...; run ``k`` uses seed
-``k - 1`` (the tracker's ``seed`` setting, and the Python, NumPy and torch global generators), so every
-run is reproducible and run 1 uses seed 0, the tracker's default. The metrics average the per-sequence
+``s + k - 1`` (the tracker's ``seed`` setting, and the Python, NumPy and torch global generators), where
+``s`` is the ``seed`` override given (``--set seed=S``; a replicate with other random draws) or 0, so
+every run is reproducible and by default run 1 uses seed 0, the tracker's default. The metrics average the per-sequence
 curves over runs, as the paper reports the mean of three runs. The OpenCV peers are deterministic
 (identical output on every run) and run once whatever ``--runs`` says.
 
@@ -111,6 +112,16 @@ class TrackerSpec:
     @property
     def deterministic(self) -> bool:
         return self.kind == "peer"
+
+    @property
+    def base_seed(self) -> int:
+        """The seed of run 1: the ``seed`` override the user gave (``--set seed=K``), else 0."""
+        if self.kind == "peer":
+            return 0
+        from ..track.config import grouped_path
+
+        given = [v for k, v in self.overrides if grouped_path(k) == "runtime.seed"]
+        return int(given[-1]) if given else 0
 
     def for_run(self, seed: int) -> "TrackerSpec":
         """The same recipe with the tracker's own random seed set (COMET-family ``seed`` setting)."""
@@ -426,7 +437,7 @@ class Experiment:
             "broken_sequences": {b.name: b.reason for b in broken},
             "deterministic": spec.deterministic,
             "requested_runs": int(self.runs),
-            "seeds": None if spec.deterministic else list(range(runs)),
+            "seeds": None if spec.deterministic else list(range(spec.base_seed, spec.base_seed + runs)),
             "device": self.device,
             "workers": int(self.workers),
             "threads_per_worker": threads,
