@@ -287,6 +287,22 @@ def test_advanced_localisation_rules(peaks, flag, disp):
     assert loc.score_map.shape == (288, 288)
 
 
+def test_weak_peak_gets_the_weak_flag_between_the_two_thresholds():
+    """weak_below: a peak that clears ATOM's absolute threshold (0.25) but not the relative one gets
+    the weak flag, at the peak's displacement; a strong peak keeps ATOM's rules (also a distractor's
+    flag); a peak below 0.25 stays not_found whatever the weak flag."""
+    clf = make_classifier()
+    weak = blob_map((0.4, 9, 12))
+    assert clf.localize(weak, TARGET, 288).flag == "normal"  # ATOM: 0.4 >= 0.25
+    for weak_flag in ("not_found", "uncertain"):
+        loc = clf.localize(weak, TARGET, 288, weak_below=0.5, weak_flag=weak_flag)
+        assert loc.flag == weak_flag and loc.displacement == pytest.approx((48.0, 0.0), abs=1.0)
+        assert clf.localize(weak, TARGET, 288, weak_below=0.35, weak_flag=weak_flag).flag == "normal"
+        assert clf.localize(blob_map((0.2, 9, 9)), TARGET, 288, weak_below=0.5, weak_flag="uncertain").flag == "not_found"
+        two = blob_map((1.0, 9, 9), (0.9, 9, 17))
+        assert clf.localize(two, TARGET, 288, weak_below=0.5, weak_flag=weak_flag).flag == "hard_negative"
+
+
 def test_simple_localisation_and_bicubic_option():
     clf = make_classifier(TrackerConfig(advanced_localization=False))
     loc = clf.localize(blob_map((0.1, 9, 11)), TARGET, 288)

@@ -444,8 +444,13 @@ class OnlineClassifier:
         """``(row, column)`` of zero displacement in the map :meth:`upsample` just returned (``shape``)."""
         return shape[0] // 2 + self._frac[0], shape[1] // 2 + self._frac[1]
 
-    def localize(self, scores: Tensor, target_size_crop: tuple[float, float], crop_size: int) -> Localization:
-        """ATOM's ``localize_advanced`` (docs/design.md §5.4) on the upsampled map; ``target_size_crop = (w, h)`` crop px."""
+    def localize(self, scores: Tensor, target_size_crop: tuple[float, float], crop_size: int,
+                 weak_below: Optional[float] = None, weak_flag: Flag = "not_found") -> Localization:
+        """ATOM's ``localize_advanced`` (docs/design.md §5.4) on the upsampled map; ``target_size_crop = (w, h)`` crop px.
+
+        A peak at or above ``target_not_found_threshold`` but below ``weak_below`` (the tracker's
+        ``weak_peak_ratio`` of the target's typical peak; None: no such check) gets ``weak_flag``
+        (``not_found``, or ``uncertain``: the tracker moves there but neither learns nor resizes)."""
         cfg = self.cfg
         up, px = self.upsample(scores, crop_size)
         Ho, Wo = up.shape
@@ -463,6 +468,8 @@ class OnlineClassifier:
             return Localization("normal", d1, s1, 0.0, up)
         if s1 < cfg.target_not_found_threshold:
             return Localization("not_found", d1, s1, 0.0, up)
+        if weak_below is not None and s1 < weak_below:
+            return Localization(weak_flag, d1, s1, 0.0, up)
         nh = cfg.target_neighborhood_scale * target_size_crop[1] / px
         nw = cfg.target_neighborhood_scale * target_size_crop[0] / px
         top, bottom = max(int(round(r1 - nh / 2)), 0), min(int(round(r1 + nh / 2 + 1)), Ho)

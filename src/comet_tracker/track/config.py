@@ -419,6 +419,18 @@ class ExtensionsConfig:
             ``redetect_after`` frames running (the tracker has slid onto a look-alike or an
             occluder): the whole frame is searched away from the current position and the tracker
             jumps to a confirmed candidate, as after a loss.
+        weak_peak_ratio: a frame whose classifier peak clears ``target_not_found_threshold`` but is
+            below this share of the target's typical peak (the running mean over frames flagged
+            normal, newest weight ``typical_score_rate``) is flagged ``weak_peak_flag`` (0: off,
+            ATOM's absolute threshold alone). A target that moves behind an occluder leaves a weak
+            peak on the background there; above ATOM's 0.25 that peak is tracked and learnt, and
+            the tracker stays on the background when the target comes out. Relative to the
+            sequence's own level, the check does not need to know how strongly a given target scores.
+        weak_peak_flag: ``"not_found"`` (the frame is a lost frame: the position is held, nothing is
+            learnt, re-detection counts it) or ``"uncertain"`` (the tracker moves to the peak, as
+            ATOM does on an uncertain frame, but neither learns from it nor updates the size unless
+            ``update_scale_when_uncertain``).
+        typical_score_rate: the newest normal frame's weight in the typical peak's running mean.
         state_gates_learning: with the calibrated state, a frame whose probability is below
             ``state_lost_below`` is not learnt from (no classifier memory sample, no hard-negative
             update, no re-detection template), whatever the classifier's flag: a patch over the
@@ -470,6 +482,9 @@ class ExtensionsConfig:
     state_tracked_above: float = 0.8
     state_gates_learning: bool = False
     redetect_on_state: bool = False
+    weak_peak_ratio: float = 0.0
+    weak_peak_flag: Literal["not_found", "uncertain"] = "not_found"
+    typical_score_rate: float = 0.1
 
     def __post_init__(self) -> None:
         _count("filter_update_delay", self.filter_update_delay)
@@ -491,7 +506,7 @@ class ExtensionsConfig:
         if not (math.isfinite(float(self.redetect_min_agreement)) and -1.0 <= self.redetect_min_agreement <= 1.0):
             raise ConfigError(f"redetect_min_agreement: expected a value in [-1, 1], got {self.redetect_min_agreement!r}")
         for name in ("redetect_min_score", "redetect_min_iou", "redetect_ring_min_score", "redetect_lookalike_ratio",
-                     "scale_filter_weight", "scale_filter_aspect_weight"):
+                     "scale_filter_weight", "scale_filter_aspect_weight", "weak_peak_ratio"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise ConfigError(f"{name}: expected a value in [0, 1], got {getattr(self, name)!r}")
@@ -510,6 +525,10 @@ class ExtensionsConfig:
         if not (0.0 <= lo <= hi <= 1.0):
             raise ConfigError(f"state_lost_below and state_tracked_above: expected 0 <= lost_below <= tracked_above <= 1, "
                               f"got {self.state_lost_below!r} and {self.state_tracked_above!r}")
+        if self.weak_peak_flag not in ("not_found", "uncertain"):
+            raise ConfigError(f"weak_peak_flag: expected 'not_found' or 'uncertain', got {self.weak_peak_flag!r}")
+        if not (0.0 < self.typical_score_rate <= 1.0):
+            raise ConfigError(f"typical_score_rate: expected a value in (0, 1], got {self.typical_score_rate!r}")
         if not (0.0 < self.size_update_rate <= 1.0):
             raise ConfigError(f"size_update_rate: expected a value in (0, 1], got {self.size_update_rate!r}")
         if not (0.0 <= self.size_update_margin < 1.0):

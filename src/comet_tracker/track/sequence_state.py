@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ..data.sequence import to_rgb
 from ..geometry import CropTransform
 from .camera_motion import CameraMotionEstimator, MotionEstimate
 from .classifier import OnlineClassifier
@@ -22,7 +23,27 @@ from .lookalikes import LastSeen
 from .scale_filter import SizeFilter
 from .state_model import StateEvidence
 
-__all__ = ["SequenceState"]
+__all__ = ["SequenceState", "rgb_frame", "checked_frame"]
+
+
+def rgb_frame(image: Any) -> np.ndarray:
+    """``image`` as RGB uint8, or a ``ValueError`` saying what it is instead."""
+    if not isinstance(image, np.ndarray):
+        raise ValueError(f"image: expected an RGB or grayscale uint8 numpy array, got {type(image).__name__}")
+    return to_rgb(image, "image")
+
+
+def checked_frame(image: Any, image_wh: tuple[int, int]) -> np.ndarray:
+    """``image`` as RGB uint8 if it is ``image_wh`` (width, height) in size, else a ``ValueError``.
+    A pure check: the sequence's frame size is set by ``initialize`` (``SequenceState.image_wh``)."""
+    img = rgb_frame(image)
+    size = (img.shape[1], img.shape[0])
+    if size != tuple(image_wh):
+        raise ValueError(
+            f"image: frame size {size[0]}x{size[1]} differs from the first frame's "
+            f"{image_wh[0]}x{image_wh[1]}; call initialize() again for a new sequence"
+        )
+    return img
 
 
 @dataclass(eq=False)
@@ -66,6 +87,22 @@ class SequenceState:
     held_box: Optional[np.ndarray] = None  # the box reported while the target is lost
     last_seen: Optional[LastSeen] = None  # the last confidently tracked frame (redetect_lookalike_check)
     scale_filter: Optional[SizeFilter] = None  # the online size estimate (scale_filter)
+    typical_score: Optional[float] = None  # running mean of the peak score on normal frames (weak_peak_ratio)
+
+    def weak_below(self, ratio: float) -> Optional[float]:
+        """``ratio`` times :attr:`typical_score`, the peak below which a frame is weak (None: ``ratio`` 0
+        or no normal frame yet), for :meth:`OnlineClassifier.localize`'s ``weak_below``."""
+        if ratio <= 0.0 or self.typical_score is None:
+            return None
+        return ratio * self.typical_score
+
+    def note_score(self, flag: str, score: float, rate: float) -> None:
+        """Fold a frame's peak ``score`` into :attr:`typical_score` when the classifier found the target
+        unambiguously (flag ``normal``), with weight ``rate``; the first such frame starts it."""
+        if flag != "normal" or not np.isfinite(score):
+            return
+        ts = self.typical_score
+        self.typical_score = float(score) if ts is None else (1.0 - rate) * ts + rate * float(score)
 
     def search_transform(self) -> CropTransform:
         """This frame's search crop: centred on ``pos``, ``crop_size x target_scale`` image px, resized to ``crop_size``."""

@@ -67,7 +67,6 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..data.sequence import to_rgb
 from ..devices import resolve_device
 from ..geometry import CropTransform, as_box, sample_crop
 from ..protocol import TrackOutput
@@ -84,7 +83,7 @@ from .redetection import RECENT_TEMPLATE_EVERY, grey_patch, jump_to, redetect
 from .refine import RefineResult, jitter_boxes, refine_boxes
 from .scale_filter import filtered_size, make_scale_filter
 from .scheduling import StageScheduler, UpdateArgs, default_backbone_threads, frame_threads, torch_threads
-from .sequence_state import SequenceState
+from .sequence_state import SequenceState, checked_frame, rgb_frame
 from .state_model import StateEvidence, state_probability
 from .target_motion import expected_target, motion_update
 from .timing import StageTimings
@@ -252,25 +251,8 @@ class Tracker:
             t = t / 255.0
         return t.clamp_(0.0, 1.0)
 
-    @staticmethod
-    def _as_rgb(image: Any) -> np.ndarray:
-        """``image`` as RGB uint8, or a ``ValueError`` saying what it is instead."""
-        if not isinstance(image, np.ndarray):
-            raise ValueError(f"image: expected an RGB or grayscale uint8 numpy array, got {type(image).__name__}")
-        return to_rgb(image, "image")
-
-    @staticmethod
-    def _check_image(image: Any, image_wh: tuple[int, int]) -> np.ndarray:
-        """``image`` as RGB uint8 if it is ``image_wh`` (width, height) in size, else a ``ValueError``.
-        A pure check: the sequence's frame size is set by ``initialize`` (``SequenceState.image_wh``)."""
-        img = Tracker._as_rgb(image)
-        size = (img.shape[1], img.shape[0])
-        if size != tuple(image_wh):
-            raise ValueError(
-                f"image: frame size {size[0]}x{size[1]} differs from the first frame's "
-                f"{image_wh[0]}x{image_wh[1]}; call initialize() again for a new sequence"
-            )
-        return img
+    _as_rgb = staticmethod(rgb_frame)
+    _check_image = staticmethod(checked_frame)
 
     def _set_scale(self, scale: float) -> None:
         """Set ``target_scale`` within the sequence's bounds, resizing ``target_sz`` to match a clamp."""
@@ -474,7 +456,9 @@ class Tracker:
             f.z = clf.project(clf.prepare(f.feats[cfg.classifier_feature]))
             st.score_filter = self._scheduler.due_filter(st.frame_num, st.score_filter)  # the filter this frame is scored with
             if cfg.use_classifier:
-                f.loc = clf.localize(clf.scores(f.z, st.score_filter), tuple(st.target_sz / st.target_scale), st.crop_size)
+                f.loc = clf.localize(clf.scores(f.z, st.score_filter), tuple(st.target_sz / st.target_scale), st.crop_size,
+                                     st.weak_below(cfg.weak_peak_ratio), cfg.weak_peak_flag)
+                st.note_score(f.loc.flag, f.loc.score, cfg.typical_score_rate)
             else:
                 f.loc = Localization("normal", (0.0, 0.0), st.last_score)
             if f.out_of_view:

@@ -1,0 +1,74 @@
+"""weak_peak_ratio: a classifier peak far below the target's typical one is not the target.
+
+The clip: a textured target drifts over a smooth background; for 12 frames it is replaced by a faint
+ghost of itself (15 % target, 85 % background), which ATOM's classifier still scores above its
+absolute not-found threshold (0.25) and so tracks and learns as the target. Against the target's own
+running peak, the ghost is weak."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from comet_tracker.config import ConfigError, replace
+from comet_tracker.track.config import TrackerConfig
+from comet_tracker.track.tracker import Tracker
+
+from test_track_motion import occluded_pass
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+HIDDEN = range(10, 22)
+
+
+def ghost_clip(alpha: float = 0.15, n: int = 30):
+    frames, boxes = occluded_pass(n=n, hidden=(), step=2.0)
+    background, _ = occluded_pass(n=n, hidden=range(n), step=2.0)
+    out = [((alpha * f.astype(np.float32) + (1 - alpha) * b.astype(np.float32)).astype(np.uint8) if t in HIDDEN else f)
+           for t, (f, b) in enumerate(zip(frames, background))]
+    return out, boxes
+
+
+def run(lite0, **overrides):
+    cfg = TrackerConfig(backbone_runtime="torch", use_iou_net=False, seed=0, overlap_stages=False, **overrides)
+    cfg = replace(cfg, **{"augmentation.rotate": [10.0], "augmentation.blur": [[2.0, 2.0]], "augmentation.dropout_count": 2})
+    frames, boxes = ghost_clip()
+    tr = Tracker(lite0, None, cfg)
+    tr.initialize(frames[0], boxes[0])
+    outs, stored, typical = [], [], []
+    for f in frames[1:]:
+        outs.append(tr.track(f))
+        stored.append(tr.state.classifier.num_stored)
+        typical.append(tr.state.typical_score)
+    return outs, np.array(stored), typical
+
+
+def test_a_ghost_above_atoms_threshold_is_learnt_by_atom_and_lost_with_the_weak_peak_check(lite0):
+    hidden = [t - 1 for t in HIDDEN]  # outs index of frame t is t - 1
+    shown = list(range(hidden[0]))
+    atom, atom_stored, atom_typical = run(lite0)
+    scores = np.array([atom[i].score for i in hidden])
+    # the precondition: ATOM finds the ghost (above 0.25) and keeps learning it as the target...
+    assert np.all(scores > 0.25) and all(atom[i].state == "tracked" for i in hidden), scores
+    assert atom_stored[hidden[-1]] - atom_stored[hidden[0] - 1] == len(hidden)
+    # ...though it starts under half the target's typical peak (the running mean over normal frames);
+    # learnt, the ghost then scores higher and higher
+    assert atom_typical[hidden[0] - 1] > 0.8 and np.all(scores[:6] < 0.5 * atom_typical[hidden[0] - 1]), scores
+    assert scores[-1] > scores[0] + 0.1, scores
+
+    for flag, state in (("not_found", "lost"), ("uncertain", "uncertain")):
+        outs, stored, typical = run(lite0, weak_peak_ratio=0.5, weak_peak_flag=flag)
+        # frames before are the same as ATOM's, the ghost frames are flagged and not learnt
+        assert [outs[i].state for i in shown] == [atom[i].state for i in shown]
+        assert all(outs[i].state == state for i in hidden), (flag, [outs[i].state for i in hidden])
+        assert np.all(stored[hidden] == stored[hidden[0] - 1]), (flag, stored)
+        assert typical[hidden[-1]] == typical[hidden[0] - 1]  # the typical peak is not pulled down by them
+        # the target is found again when it comes back
+        assert all(o.state == "tracked" for o in outs[hidden[-1] + 2:]), (flag, [o.state for o in outs])
+
+
+def test_weak_peak_settings_are_checked():
+    for bad in ({"weak_peak_ratio": -0.1}, {"weak_peak_ratio": 1.5}, {"weak_peak_ratio": float("nan")},
+                {"weak_peak_flag": "normal"}, {"typical_score_rate": 0.0}, {"typical_score_rate": 1.5}):
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            TrackerConfig(**bad)
+    assert TrackerConfig().weak_peak_ratio == 0.0  # off: ATOM's absolute threshold alone
