@@ -10,8 +10,7 @@ Method (Danelljan et al.'s discriminative scale space tracker, on gradient-histo
 
 1. At the target's centre, ``scales`` patches are cut whose sides are the target's size times
    ``PADDING`` times ``step ** n``, ``n = -(scales-1)/2 .. (scales-1)/2``, each resampled to one model
-   size (the padded target's aspect, ``MODEL_AREA`` px) from a grey ROI, all of them by one bilinear
-   ``cv2.remap`` (one call instead of one affine warp per patch).
+   size (the padded target's aspect, ``MODEL_AREA`` px) by one affine warp of a grey ROI.
 2. Each patch becomes one feature vector: 9-bin unsigned gradient-orientation histograms over
    ``CELL`` x ``CELL`` cells (magnitude-weighted, each cell L2-normalised and clipped at 0.2, as in HOG)
    plus the cell's mean intensity; the vectors are stacked over scales and weighted by a Hann window.
@@ -27,7 +26,7 @@ change of the target's shape; :class:`SizeFilter` reads it after the scale, at t
 (``scale_filter_aspect_weight``).
 
 Costs about 1.2 ms of CPU per axis on a frame that detects and updates (2-core AMD EPYC; each pass
-is one remap of ``scales`` small patches, the features and one FFT of ``scales x D``;
+is ``scales`` small warps, the features and one FFT of ``scales x D``;
 ``benchmarks/scale_filter_cost.py``).
 """
 from __future__ import annotations
@@ -141,17 +140,14 @@ class ScaleFilter:
             roi = image[y0:y1, x0:x1]
             roi = cv2.cvtColor(roi, cv2.COLOR_RGB2GRAY) if roi.ndim == 3 else roi
             roi = roi.astype(np.float32)
-        # every patch's pixel centres in ROI px, all patches stacked in one map: one remap call
-        sx, sy = side[0] * fx / mw, side[1] * fy / mh  # ROI px per model px, per patch
-        tx = pos[0] - x0 - 0.5 * side[0] * fx + 0.5 * sx - 0.5
-        ty = pos[1] - y0 - 0.5 * side[1] * fy + 0.5 * sy - 0.5
-        S = len(fx)
-        map_x = np.empty((S, mh, mw), dtype=np.float32)
-        map_y = np.empty((S, mh, mw), dtype=np.float32)
-        map_x[...] = (sx[:, None] * np.arange(mw) + tx[:, None])[:, None, :]
-        map_y[...] = (sy[:, None] * np.arange(mh) + ty[:, None])[:, :, None]
-        patches = cv2.remap(roi, map_x.reshape(S * mh, mw), map_y.reshape(S * mh, mw), cv2.INTER_LINEAR,
-                            borderMode=cv2.BORDER_REPLICATE).reshape(S, mh, mw)
+        out = []
+        for ax, ay in zip(fx, fy):
+            sx, sy = side[0] * ax / mw, side[1] * ay / mh  # ROI px per model px
+            m = np.array([[sx, 0.0, pos[0] - x0 - 0.5 * side[0] * ax + 0.5 * sx - 0.5],
+                          [0.0, sy, pos[1] - y0 - 0.5 * side[1] * ay + 0.5 * sy - 0.5]])
+            out.append(cv2.warpAffine(roi, m, (mw, mh), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                      borderMode=cv2.BORDER_REPLICATE))
+        patches = np.stack(out)
         x = _features(patches).astype(np.float64)
         return (x - x.mean(axis=0, keepdims=True)) * self._window[:, None]
 
