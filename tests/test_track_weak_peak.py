@@ -66,9 +66,21 @@ def test_a_ghost_above_atoms_threshold_is_learnt_by_atom_and_lost_with_the_weak_
         assert all(o.state == "tracked" for o in outs[hidden[-1] + 2:]), (flag, [o.state for o in outs])
 
 
+def test_the_typical_peak_starts_after_the_warmup(lite0):
+    """typical_score_warmup: the first normal frames (the classifier fitted on frame 1 alone scores the
+    target high there) stay out of the typical peak, and no frame is weak before it starts."""
+    outs, _, typical = run(lite0, weak_peak_ratio=0.5, typical_score_warmup=5)
+    assert typical[:5] == [None] * 5 and typical[5] is not None
+    hidden = [t - 1 for t in HIDDEN]
+    assert all(outs[i].state == "lost" for i in hidden)  # the warm-up is over long before the ghost
+    _, _, no_warmup = run(lite0, weak_peak_ratio=0.5)
+    assert no_warmup[0] is not None and typical[hidden[0] - 1] < no_warmup[hidden[0] - 1]  # the early high peaks left out
+
+
 def test_weak_peak_settings_are_checked():
     for bad in ({"weak_peak_ratio": -0.1}, {"weak_peak_ratio": 1.5}, {"weak_peak_ratio": float("nan")},
-                {"weak_peak_flag": "normal"}, {"typical_score_rate": 0.0}, {"typical_score_rate": 1.5}):
+                {"weak_peak_flag": "normal"}, {"typical_score_rate": 0.0}, {"typical_score_rate": 1.5},
+                {"typical_score_warmup": -1}):
         with pytest.raises(ConfigError, match=next(iter(bad))):
             TrackerConfig(**bad)
     assert TrackerConfig().weak_peak_ratio == 0.0  # off: ATOM's absolute threshold alone

@@ -431,6 +431,9 @@ class ExtensionsConfig:
             ATOM does on an uncertain frame, but neither learns from it nor updates the size unless
             ``update_scale_when_uncertain``).
         typical_score_rate: the newest normal frame's weight in the typical peak's running mean.
+        typical_score_warmup: normal frames left out of that mean at the start of a sequence (the
+            classifier, fitted on the first frame alone, scores the target higher there than later,
+            which would make later frames look weak); no frame is weak before the mean starts.
         state_gates_learning: with the calibrated state, a frame whose probability is below
             ``state_lost_below`` is not learnt from (no classifier memory sample, no hard-negative
             update, no re-detection template), whatever the classifier's flag: a patch over the
@@ -485,6 +488,7 @@ class ExtensionsConfig:
     weak_peak_ratio: float = 0.0
     weak_peak_flag: Literal["not_found", "uncertain"] = "not_found"
     typical_score_rate: float = 0.1
+    typical_score_warmup: int = 0
 
     def __post_init__(self) -> None:
         _count("filter_update_delay", self.filter_update_delay)
@@ -527,6 +531,7 @@ class ExtensionsConfig:
                               f"got {self.state_lost_below!r} and {self.state_tracked_above!r}")
         if self.weak_peak_flag not in ("not_found", "uncertain"):
             raise ConfigError(f"weak_peak_flag: expected 'not_found' or 'uncertain', got {self.weak_peak_flag!r}")
+        _count("typical_score_warmup", self.typical_score_warmup)
         if not (0.0 < self.typical_score_rate <= 1.0):
             raise ConfigError(f"typical_score_rate: expected a value in (0, 1], got {self.typical_score_rate!r}")
         if not (0.0 < self.size_update_rate <= 1.0):

@@ -88,6 +88,7 @@ class SequenceState:
     last_seen: Optional[LastSeen] = None  # the last confidently tracked frame (redetect_lookalike_check)
     scale_filter: Optional[SizeFilter] = None  # the online size estimate (scale_filter)
     typical_score: Optional[float] = None  # running mean of the peak score on normal frames (weak_peak_ratio)
+    normal_frames: int = 0  # frames flagged normal so far (typical_score_warmup)
 
     def weak_below(self, ratio: float) -> Optional[float]:
         """``ratio`` times :attr:`typical_score`, the peak below which a frame is weak (None: ``ratio`` 0
@@ -96,10 +97,15 @@ class SequenceState:
             return None
         return ratio * self.typical_score
 
-    def note_score(self, flag: str, score: float, rate: float) -> None:
+    def note_score(self, flag: str, score: float, rate: float, warmup: int = 0) -> None:
         """Fold a frame's peak ``score`` into :attr:`typical_score` when the classifier found the target
-        unambiguously (flag ``normal``), with weight ``rate``; the first such frame starts it."""
+        unambiguously (flag ``normal``), with weight ``rate``; the first such frame after ``warmup``
+        normal ones starts it (just after the first frame the classifier, fitted on that frame alone,
+        scores the target higher than it will later)."""
         if flag != "normal" or not np.isfinite(score):
+            return
+        self.normal_frames += 1
+        if self.normal_frames <= warmup:
             return
         ts = self.typical_score
         self.typical_score = float(score) if ts is None else (1.0 - rate) * ts + rate * float(score)

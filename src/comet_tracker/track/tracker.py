@@ -458,7 +458,7 @@ class Tracker:
             if cfg.use_classifier:
                 f.loc = clf.localize(clf.scores(f.z, st.score_filter), tuple(st.target_sz / st.target_scale), st.crop_size,
                                      st.weak_below(cfg.weak_peak_ratio), cfg.weak_peak_flag)
-                st.note_score(f.loc.flag, f.loc.score, cfg.typical_score_rate)
+                st.note_score(f.loc.flag, f.loc.score, cfg.typical_score_rate, cfg.typical_score_warmup)
             else:
                 f.loc = Localization("normal", (0.0, 0.0), st.last_score)
             if f.out_of_view:
