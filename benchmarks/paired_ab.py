@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     scores, seeds = [], []
     for folder in (args.a, args.b):
         settings = read_settings(folder) or {}
-        seqs = sequences_for_results(folder, clean)
+        seqs = sequences_for_results(folder, clean, settings)
         if settings.get("sequences"):  # the sequences that eval ran (--sequences)
             seqs = [s for s in seqs if s.name in set(settings["sequences"])]
         scores.append(score_tracker(folder, seqs, tracker=folder.name, dataset=args.dataset))

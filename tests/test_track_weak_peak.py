@@ -9,11 +9,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from comet_tracker.config import ConfigError, replace
+from comet_tracker.config import ConfigError
 from comet_tracker.track.config import TrackerConfig
 from comet_tracker.track.tracker import Tracker
 
 from test_track_motion import occluded_pass
+from test_track_tracker import quick
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -29,8 +30,7 @@ def ghost_clip(alpha: float = 0.15, n: int = 30):
 
 
 def run(lite0, **overrides):
-    cfg = TrackerConfig(backbone_runtime="torch", use_iou_net=False, seed=0, overlap_stages=False, **overrides)
-    cfg = replace(cfg, **{"augmentation.rotate": [10.0], "augmentation.blur": [[2.0, 2.0]], "augmentation.dropout_count": 2})
+    cfg = quick(use_iou_net=False, seed=0, overlap_stages=False, **overrides)
     frames, boxes = ghost_clip()
     tr = Tracker(lite0, None, cfg)
     tr.initialize(frames[0], boxes[0])

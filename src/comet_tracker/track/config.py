@@ -398,7 +398,7 @@ class ExtensionsConfig:
             ``False`` is the paper's behaviour (a local search only).
         redetect_min_agreement: a confirmed re-detection candidate must also correlate (normalised
             cross-correlation of its grey box) with the first frame's or the latest confidently tracked
-            template at least this much (0: no such check, any value <= -1 neither).
+            template at least this much (0 or below: no such check).
         redetect_lookalike_check: reject a re-detection candidate that was already a separate
             target-like object in the last confidently tracked frame (:mod:`comet_tracker.track.lookalikes`:
             the candidate's place is mapped back with the camera's motion since; the classifier scores

@@ -145,10 +145,10 @@ class ScaleFilter:
             sx, sy = side[0] * ax / mw, side[1] * ay / mh  # ROI px per model px
             m = np.array([[sx, 0.0, pos[0] - x0 - 0.5 * side[0] * ax + 0.5 * sx - 0.5],
                           [0.0, sy, pos[1] - y0 - 0.5 * side[1] * ay + 0.5 * sy - 0.5]])
-            out.append(cv2.warpAffine(roi, m, (mw, mh), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                      borderMode=cv2.BORDER_REPLICATE))
-        patches = np.stack(out)
-        x = _features(patches).astype(np.float64)
+            patch = cv2.warpAffine(roi, m, (mw, mh), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                   borderMode=cv2.BORDER_REPLICATE)
+            out.append(patch)
+        x = _features(np.stack(out)).astype(np.float64)
         return (x - x.mean(axis=0, keepdims=True)) * self._window[:, None]
 
     def initialize(self, image: np.ndarray, pos: np.ndarray, size: np.ndarray) -> None:
