@@ -7,9 +7,11 @@
 
 Every ``--variant`` is one version of every sequence (``clean``, or ``+``-joined ``eval --perturb``
 items such as ``occlusion=20+camera_shake=10``); each is tracked once per ``--seeds`` seed with
-``state_model = "classifier"``, so the boxes are exactly the zoo model's. The logistic weights and the
-``lost`` threshold (:func:`comet_tracker.eval.state_fit.fit_state_model`) are written with their
-provenance and fit-set figures. Fit only on videos the model was not trained on, and never on the
+``state_model = "classifier"``, so the boxes are exactly the zoo model's. The logistic weights, the
+``lost`` threshold and the hysteresis that holds ``lost`` (``state_regain_above``; ``--no-regain``: none)
+(:func:`comet_tracker.eval.state_fit.fit_state_model`) are written with their provenance and fit-set
+figures. ``--samples F.npz`` saves the collected frames; ``--add-samples F.npz`` (repeatable) fits
+frames saved so from other videos together with this run's. Fit only on videos the model was not trained on, and never on the
 sets you report (``../shared/data/real``, ``real_b``): check those with ``eval`` afterwards.
 With ``--check FILE`` nothing is fitted: the model runs with FILE's settings and the reported state's
 precision, recall and score calibration on these variants are printed.
@@ -28,7 +30,7 @@ from comet_tracker import load_tracker
 from comet_tracker.config import parse_overrides
 from comet_tracker.data import load_dataset
 from comet_tracker.eval.perturb import parse_perturbations, perturb_sequence
-from comet_tracker.eval.state_fit import fit_state_model, run_many, summarize_states
+from comet_tracker.eval.state_fit import StateSamples, fit_state_model, run_many, summarize_states
 from comet_tracker.track.state_model import STATE_FEATURES, read_state_file
 
 
@@ -43,10 +45,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default="0", help="comma-separated tracker seeds")
     ap.add_argument("--l2", type=float, default=1e-2)
     ap.add_argument("--tracked-above", type=float, default=0.8)
+    ap.add_argument("--no-regain", action="store_true",
+                    help="fit no hysteresis on lost (state_regain_above = 0: every frame on its own)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="TrackerConfig overrides")
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--check", type=Path, default=None, help="a .state.json to measure instead of fitting")
     ap.add_argument("--samples", type=Path, default=None, help="also save the collected frames (.npz)")
+    ap.add_argument("--add-samples", type=Path, action="append", default=[], metavar="NPZ",
+                    help="frames saved by an earlier --samples (another dataset), fitted together with these; repeatable")
     args = ap.parse_args(argv)
 
     options = dict(parse_overrides(args.dataset_option))
@@ -68,8 +74,7 @@ def main(argv: list[str] | None = None) -> int:
 
     samples = run_many(make, jobs, seeds, progress=lambda line: print(line, file=sys.stderr, flush=True))
     if args.samples is not None:
-        np.savez(args.samples, X=samples.X, on_target=samples.on_target, scores=samples.scores,
-                 states=np.array(samples.states), sources=np.array(samples.sources))
+        samples.save(args.samples)
     if args.check is not None:
         by_variant = {}
         for v in variants:
@@ -77,7 +82,12 @@ def main(argv: list[str] | None = None) -> int:
             by_variant[v] = summarize_states(samples.subset(idx))
         print(json.dumps({"overall": summarize_states(samples), "variants": by_variant}, indent=2))
         return 0
-    fitted = fit_state_model(samples, l2=args.l2, tracked_above=args.tracked_above)
+    added = []
+    for extra in args.add_samples:  # after --samples: that file keeps this run's frames only
+        more = StateSamples.load(extra)
+        samples.extend(more)
+        added.append({"file": extra.name, "frames": len(more), "sequences": sorted({s.split("|")[0] for s in more.sources})})
+    fitted = fit_state_model(samples, l2=args.l2, tracked_above=args.tracked_above, regain=not args.no_regain)
     doc = {
         "features": list(STATE_FEATURES),
         "tracker": fitted["tracker"],
@@ -85,7 +95,8 @@ def main(argv: list[str] | None = None) -> int:
             **fitted["fit"],
             "model": args.model, "dataset": args.dataset, "root": args.root.name,
             "sequences": sorted({s.name for s in base}), "dataset_options": options, "variants": variants,
-            "seeds": seeds, "l2": args.l2, "overrides": {k: v for k, v in overrides.items() if k != "state_model"},
+            "seeds": seeds, "added_samples": added, "l2": args.l2,
+            "overrides": {k: v for k, v in overrides.items() if k != "state_model"},
             "created_utc": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
         },
     }

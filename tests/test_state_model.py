@@ -9,12 +9,13 @@ import pytest
 
 from comet_tracker.config import ConfigError
 from comet_tracker.eval.state_fit import (
-    StateSamples, calibration_error, collect_state_samples, fit_state_model, lost_precision_recall,
+    StateSamples, calibration_error, collect_state_samples, fit_state_model, held_lost, lost_precision_recall,
 )
 from comet_tracker.track.config import TrackerConfig
 from comet_tracker.track.state_model import (
-    STATE_FEATURES, StateEvidence, choose_lost_threshold, fit_logistic, patch_correlation, read_state_file,
-    state_features, state_of_probability, state_probability,
+    STATE_FEATURES, StateEvidence, choose_lost_threshold, choose_regain_threshold, fit_logistic, held_state,
+    patch_correlation, read_state_file, state_features, state_of_probability, state_probability,
+    states_of_probabilities,
 )
 from comet_tracker.track.tracker import STATE_OF_FLAG, Tracker
 
@@ -97,6 +98,66 @@ def test_threshold_and_states():
     assert state_of_probability(0.8, 0.3, 0.8) == "tracked"
 
 
+def test_lost_holds_until_the_score_regains_the_higher_threshold():
+    # lost below 0.8; once lost, lost until 0.9
+    assert held_state(0.85, False, 0.8, 0.8, 0.9) == "tracked"
+    assert held_state(0.85, True, 0.8, 0.8, 0.9) == "lost"
+    assert held_state(0.90, True, 0.8, 0.8, 0.9) == "tracked"
+    assert held_state(0.85, True, 0.8, 0.8, 0.0) == "tracked"  # 0 (or <= lost_below): no hysteresis
+    assert held_state(0.6, True, 0.5, 0.8, 0.7) == "lost" and held_state(0.75, True, 0.5, 0.8, 0.7) == "uncertain"
+    p = [0.95, 0.5, 0.85, 0.88, 0.95, 0.85, 0.7, 0.85]
+    assert states_of_probabilities(p, 0.8, 0.8, 0.9) == ["tracked", "lost", "lost", "lost", "tracked", "tracked", "lost", "lost"]
+    assert states_of_probabilities(p, 0.8, 0.8, 0.0) == [state_of_probability(v, 0.8, 0.8) for v in p]
+
+
+def _flicker_sequences():
+    """Two sequences whose target hides for 6 frames: the probability falls to 0.3 on the first hidden
+    frame, then an occluder scores 0.82-0.86 (above lost_below 0.8) for the rest; 0.95 while visible."""
+    p, on, ids = [], [], []
+    for k in range(2):
+        seq = [0.95] * 10 + [0.3, 0.84, 0.82, 0.86, 0.83, 0.85] + [0.95] * 10
+        p += seq
+        on += [True] * 10 + [False] * 6 + [True] * 10
+        ids += [f"s{k}"] * len(seq)
+    return np.array(p), np.array(on), ids
+
+
+def test_the_regain_threshold_is_chosen_on_sequences_in_order():
+    p, on, ids = _flicker_sequences()
+    # frame by frame at 0.8, 5 of 6 hidden frames look tracked; a hold above 0.86 catches them all
+    assert lost_precision_recall(p < 0.8, on) == (1.0, pytest.approx(1 / 6))
+    t = choose_regain_threshold(p, on, ids, 0.8, 0.8)
+    assert 0.86 < t <= 0.95
+    said = held_lost(p, ids, 0.8, 0.8, t)
+    assert lost_precision_recall(said, on) == (1.0, 1.0)
+    # where the frames alone are right, no hold is chosen (the tie keeps lost_below)
+    clean = np.where(on, 0.95, 0.3)
+    assert choose_regain_threshold(clean, on, ids, 0.8, 0.8) == 0.8
+    # the hold must not run across sequences: a sequence that ends lost does not hold the next one's start
+    ids2 = ["a"] * 16 + ["b"] * 10
+    p2 = np.array([0.95] * 10 + [0.3] * 6 + [0.85] * 10)
+    assert not held_lost(p2, ids2, 0.8, 0.8, 0.9)[16:].any()
+    with pytest.raises(ValueError, match="ids"):
+        choose_regain_threshold(p, on, ids[:-1], 0.8, 0.8)
+
+
+def test_samples_round_trip_and_refuse_other_features(tmp_path):
+    rng = np.random.default_rng(0)
+    n, d = 6, len(STATE_FEATURES)
+    s = StateSamples(rng.random((n, d)), np.array([True, False] * 3), rng.random(n), ["tracked", "lost"] * 3,
+                     ["a|clean|seed=0"] * 3 + ["b|occlusion=20|seed=0"] * 3)
+    s.save(tmp_path / "s.npz")
+    back = StateSamples.load(tmp_path / "s.npz")
+    assert np.array_equal(back.X, s.X) and np.array_equal(back.on_target, s.on_target)
+    assert back.states == s.states and back.sources == s.sources and np.array_equal(back.scores, s.scores)
+    np.savez(tmp_path / "old.npz", X=s.X[:, :-1], on_target=s.on_target, scores=s.scores,
+             states=np.array(s.states), sources=np.array(s.sources))  # no feature names, one feature short
+    with pytest.raises(ValueError, match="old.npz.*other state features"):
+        StateSamples.load(tmp_path / "old.npz")
+    with pytest.raises(ValueError, match="cannot read"):
+        StateSamples.load(tmp_path / "missing.npz")
+
+
 def test_calibration_error():
     y = np.array([1, 0, 1, 0], float)
     assert calibration_error(np.full(4, 0.5), y)["ece"] == pytest.approx(0.0)
@@ -115,6 +176,8 @@ def test_config_checks_the_state_model():
         TrackerConfig(state_lost_below=0.9, state_tracked_above=0.5)
     with pytest.raises(ConfigError, match="state_model"):
         TrackerConfig(state_model="oracle")
+    with pytest.raises(ConfigError, match="state_regain_above"):
+        TrackerConfig(state_regain_above=1.5)
 
 
 def test_state_file_must_match_this_version_features(tmp_path):
@@ -156,6 +219,36 @@ def test_the_calibrated_state_reports_the_model_and_leaves_the_boxes_alone(lite0
     assert np.allclose(np.stack(fa), np.stack(fb))
 
 
+def test_the_lost_hold_changes_the_reported_state_only(lite0):
+    """With ``state_regain_above`` the tracker reports exactly :func:`states_of_probabilities` of its own
+    scores; boxes and scores are those of the run without it."""
+    frames, boxes = frames_with_target(8)
+    n = len(STATE_FEATURES) + 1
+    w = np.zeros(n)
+    w[0], w[1 + FEATURE["score"]] = -2.0, 4.0
+
+    def run(lost_below, regain):
+        tr = Tracker(lite0, None, quick(use_iou_net=False, state_model="calibrated", state_weights=tuple(w),
+                                       state_lost_below=lost_below, state_tracked_above=lost_below,
+                                       state_regain_above=regain))
+        tr.initialize(frames[0], boxes[0])
+        return [tr.track(f) for f in frames[1:]]
+
+    base = run(0.0, 0.0)
+    scores = np.array([o.score for o in base])
+    k = int(np.argmin(scores[:4]))
+    lost_below = float(scores[k]) + 1e-9  # frame k is lost ...
+    assert (scores[k + 1:] >= lost_below).any()  # ... and a later frame would be tracked on its own
+    for regain in (0.0, float(np.median(scores)), 1.0):
+        outs = run(lost_below, regain)
+        assert [o.score for o in outs] == pytest.approx(list(scores), abs=0)
+        assert all(np.array_equal(a.box, b.box) for a, b in zip(outs, base))
+        assert [o.state for o in outs] == states_of_probabilities(scores, lost_below, lost_below, regain)
+    held = [o.state for o in run(lost_below, 1.0)]
+    first = held.index("lost")
+    assert set(held[first:]) == {"lost"} and held != [state_of_probability(v, lost_below, lost_below) for v in scores]
+
+
 def test_collected_samples_mark_hidden_frames_off_the_target(lite0):
     from comet_tracker.data.sequence import Sequence
 
@@ -171,6 +264,9 @@ def test_collected_samples_mark_hidden_frames_off_the_target(lite0):
     fitted = fit_state_model(s, l2=1e-2)
     assert fitted["tracker"]["state_model"] == "calibrated" and len(fitted["tracker"]["state_weights"]) == len(STATE_FEATURES) + 1
     assert fitted["fit"]["frames"] == 7
+    t = fitted["tracker"]
+    assert t["state_lost_below"] <= t["state_regain_above"] < 1.0
+    assert fit_state_model(s, l2=1e-2, regain=False)["tracker"]["state_regain_above"] == 0.0
     both = StateSamples()
     both.extend(s)
     both.extend(s)

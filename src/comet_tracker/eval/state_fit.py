@@ -11,15 +11,16 @@ threshold to those samples; :func:`calibration_error` measures how well a score 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable, Iterable, Optional
 
 import numpy as np
 
 from ..data.sequence import Sequence
-from ..track.state_model import STATE_FEATURES, choose_lost_threshold, fit_logistic
+from ..track.state_model import STATE_FEATURES, choose_lost_threshold, choose_regain_threshold, fit_logistic, states_of_probabilities
 from .metrics import lost_counts, on_target_frames
 
-__all__ = ["StateSamples", "collect_state_samples", "fit_state_model", "calibration_error", "lost_precision_recall",
+__all__ = ["StateSamples", "collect_state_samples", "fit_state_model", "held_lost", "calibration_error", "lost_precision_recall",
            "summarize_states", "run_many"]
 
 
@@ -42,6 +43,28 @@ class StateSamples:
 
     def __len__(self) -> int:
         return int(self.on_target.shape[0])
+
+    def save(self, path: str | Path) -> None:
+        """Write the frames to ``path`` (``.npz``), for :meth:`load` (another fit without re-tracking)."""
+        np.savez(path, X=self.X, on_target=self.on_target, scores=self.scores, states=np.array(self.states),
+                 sources=np.array(self.sources), features=np.array(STATE_FEATURES))
+
+    @classmethod
+    def load(cls, path: str | Path) -> "StateSamples":
+        """Frames written by :meth:`save`; an error naming the file when they hold other features."""
+        try:
+            with np.load(path, allow_pickle=False) as d:
+                names = [str(v) for v in d["features"]] if "features" in d.files else None
+                X, y = np.asarray(d["X"], np.float64), np.asarray(d["on_target"], bool)
+                scores, states, sources = np.asarray(d["scores"], np.float64), [str(v) for v in d["states"]], [str(v) for v in d["sources"]]
+        except (OSError, KeyError, ValueError) as e:
+            raise ValueError(f"{path}: cannot read state samples ({e})") from e
+        if names != list(STATE_FEATURES) or X.ndim != 2 or X.shape[1] != len(STATE_FEATURES):
+            raise ValueError(f"{path}: samples of other state features ({names or X.shape}); this version has "
+                             f"{', '.join(STATE_FEATURES)}: collect them again")
+        if not (len(y) == len(scores) == len(states) == len(sources) == X.shape[0]):
+            raise ValueError(f"{path}: the arrays hold different numbers of frames")
+        return cls(X, y, scores, states, sources)
 
     def subset(self, idx: Iterable[int]) -> "StateSamples":
         """The frames at positions ``idx``."""
@@ -102,9 +125,14 @@ def lost_precision_recall(said_lost: np.ndarray, on_target_frames: np.ndarray) -
     return c.precision, c.recall
 
 
-def fit_state_model(samples: StateSamples, l2: float = 1e-2, tracked_above: float = 0.8) -> dict[str, Any]:
+def fit_state_model(samples: StateSamples, l2: float = 1e-2, tracked_above: float = 0.8,
+                    regain: bool = True) -> dict[str, Any]:
     """Weights and thresholds for ``state_model = "calibrated"`` from ``samples``, with their fit-set figures.
 
+    The weights and ``state_lost_below`` are fitted frame by frame; then, with ``regain``,
+    ``state_regain_above`` (the hysteresis that holds ``lost``) on the same frames run in order per
+    source (:func:`~comet_tracker.track.state_model.choose_regain_threshold`; a value at
+    ``state_lost_below`` means none helps). The fit-set figures are of the state with both.
     Returns ``{"tracker": {state_* settings}, "fit": {frames, lost share, precision, recall, ece, brier}}``.
     """
     if len(samples) == 0:
@@ -113,13 +141,32 @@ def fit_state_model(samples: StateSamples, l2: float = 1e-2, tracked_above: floa
     z = w[0] + samples.X @ w[1:]
     p = 1.0 / (1.0 + np.exp(-np.clip(z, -30, 30)))
     lost_below = min(choose_lost_threshold(p, samples.on_target), tracked_above)
-    precision, recall = lost_precision_recall(p < lost_below, samples.on_target)
+    frame_precision, frame_recall = lost_precision_recall(p < lost_below, samples.on_target)
+    regain_above = (choose_regain_threshold(p, samples.on_target, samples.sources, lost_below, tracked_above)
+                    if regain else 0.0)
+    said = held_lost(p, samples.sources, lost_below, tracked_above, regain_above)
+    precision, recall = lost_precision_recall(said, samples.on_target)
     return {
         "tracker": {"state_model": "calibrated", "state_weights": [float(v) for v in w],
-                    "state_lost_below": float(lost_below), "state_tracked_above": float(tracked_above)},
+                    "state_lost_below": float(lost_below), "state_tracked_above": float(tracked_above),
+                    "state_regain_above": float(regain_above)},
         "fit": {"frames": len(samples), "lost_share": float(1.0 - samples.on_target.mean()),
-                "lost_precision": precision, "lost_recall": recall, **calibration_error(p, samples.on_target)},
+                "lost_precision": precision, "lost_recall": recall,
+                "frame_lost_precision": frame_precision, "frame_lost_recall": frame_recall,
+                **calibration_error(p, samples.on_target)},
     }
+
+
+def held_lost(p: np.ndarray, sources: list[str], lost_below: float, tracked_above: float,
+              regain_above: float) -> np.ndarray:
+    """Which frames the tracker's rule (with its ``lost`` hysteresis) calls lost, run per source in order."""
+    said = np.zeros(len(sources), bool)
+    start = 0
+    for i in range(1, len(sources) + 1):
+        if i == len(sources) or sources[i] != sources[start]:
+            said[start:i] = [s == "lost" for s in states_of_probabilities(p[start:i], lost_below, tracked_above, regain_above)]
+            start = i
+    return said
 
 
 def summarize_states(samples: StateSamples) -> dict[str, Any]:

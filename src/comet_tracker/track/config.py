@@ -414,6 +414,12 @@ class ExtensionsConfig:
             below ``state_lost_below``, ``"tracked"`` from ``state_tracked_above``, else
             ``"uncertain"``. Only what is reported changes: the boxes are the same either way,
             unless ``state_gates_learning``.
+        state_regain_above: with the calibrated state, hysteresis on ``lost``: once a frame is
+            ``"lost"``, the following frames stay ``"lost"`` until the probability reaches this
+            value (0, or anything up to ``state_lost_below``: off, every frame on its own). After a
+            loss the tracker has to show more evidence before it says it has the target again: a
+            patch over the target or a look-alike near it often scores just above
+            ``state_lost_below`` for a frame or two. ``score`` stays the frame's own probability.
         redetect_on_state: with ``redetection`` and the calibrated state, re-detection also runs
             when the classifier keeps finding something that the state model has called lost for
             ``redetect_after`` frames running (the tracker has slid onto a look-alike or an
@@ -483,6 +489,7 @@ class ExtensionsConfig:
     state_weights: tuple[float, ...] = ()
     state_lost_below: float = 0.5
     state_tracked_above: float = 0.8
+    state_regain_above: float = 0.0
     state_gates_learning: bool = False
     redetect_on_state: bool = False
     weak_peak_ratio: float = 0.0
@@ -529,6 +536,9 @@ class ExtensionsConfig:
         if not (0.0 <= lo <= hi <= 1.0):
             raise ConfigError(f"state_lost_below and state_tracked_above: expected 0 <= lost_below <= tracked_above <= 1, "
                               f"got {self.state_lost_below!r} and {self.state_tracked_above!r}")
+        if not (0.0 <= float(self.state_regain_above) <= 1.0):
+            raise ConfigError(f"state_regain_above: expected a probability in [0, 1] (0: no hysteresis), "
+                              f"got {self.state_regain_above!r}")
         if self.weak_peak_flag not in ("not_found", "uncertain"):
             raise ConfigError(f"weak_peak_flag: expected 'not_found' or 'uncertain', got {self.weak_peak_flag!r}")
         _count("typical_score_warmup", self.typical_score_warmup)

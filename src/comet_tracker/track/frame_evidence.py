@@ -21,7 +21,7 @@ from .classifier import Localization
 from .config import TrackerConfig
 from .redetection import grey_patch
 from .refine import RefineResult
-from .state_model import patch_correlation, state_features, state_of_probability, state_probability
+from .state_model import held_state, patch_correlation, state_features, state_probability
 
 if TYPE_CHECKING:  # pragma: no cover
     from .sequence_state import SequenceState
@@ -45,8 +45,9 @@ def frame_evidence(st: "SequenceState", img: np.ndarray, loc: Localization, flag
     )
 
 
-def calibrated_state(cfg: TrackerConfig, features: np.ndarray) -> tuple[float, str]:
+def calibrated_state(cfg: TrackerConfig, features: np.ndarray, was_lost: bool = False) -> tuple[float, str]:
     """The calibrated score (the model's probability that the box is on the target) and state
-    (``lost`` / ``uncertain`` / ``tracked`` by ``state_lost_below`` and ``state_tracked_above``)."""
+    (``lost`` / ``uncertain`` / ``tracked`` by ``state_lost_below`` and ``state_tracked_above``; after a
+    ``lost`` frame (``was_lost``), ``lost`` until the score reaches ``state_regain_above``)."""
     score = state_probability(cfg.state_weights, features)
-    return score, state_of_probability(score, cfg.state_lost_below, cfg.state_tracked_above)
+    return score, held_state(score, was_lost, cfg.state_lost_below, cfg.state_tracked_above, cfg.state_regain_above)

@@ -79,6 +79,7 @@ class SequenceState:
     virtual_pos: Optional[np.ndarray] = None  # a lost target's position beyond the frame edge
     state_features: Optional[np.ndarray] = None  # the last frame's STATE_FEATURES (None before frame 2)
     disbelieved: int = 0  # consecutive frames found by the classifier but called lost by the state model
+    state_lost: bool = False  # the calibrated state reported lost on the last frame (state_regain_above)
     vetoing: bool = False  # the out-of-view veto holds (the target was carried out of view while tracked)
     left_view: bool = False  # this loss began with the veto (lost_motion_model 'out_of_view'); reset when found
     last_score: float = 1.0  # the last frame's classifier score

@@ -14,7 +14,9 @@ each frame; no extra network pass), fitted on held-out videos with absent frames
 and out-of-view perturbations (``scripts/fit_state_model.py``; "on the target" = visible with IoU of
 at least 0.1, the definition ``eval`` scores the ``lost`` state against). The state follows:
 ``"lost"`` below ``state_lost_below``, ``"tracked"`` at or above ``state_tracked_above``,
-``"uncertain"`` between. Only what is reported changes, so boxes are the same with either model,
+``"uncertain"`` between; with ``state_regain_above``, a ``lost`` state holds until the probability
+reaches that value (hysteresis, :func:`held_state`). Only what is reported changes, so boxes are the
+same with either model,
 unless ``state_gates_learning`` or ``redetect_on_state`` (both off in the zoo) let it steer the tracker.
 
 The weights of a zoo model ship beside its head (``weights/<model>.state.json``); ``--set
@@ -36,6 +38,9 @@ __all__ = [
     "state_features",
     "state_probability",
     "state_of_probability",
+    "held_state",
+    "states_of_probabilities",
+    "choose_regain_threshold",
     "fit_logistic",
     "choose_lost_threshold",
     "patch_correlation",
@@ -153,6 +158,56 @@ def state_of_probability(p: float, lost_below: float, tracked_above: float) -> s
     if p < lost_below:
         return "lost"
     return "tracked" if p >= tracked_above else "uncertain"
+
+
+def held_state(p: float, was_lost: bool, lost_below: float, tracked_above: float, regain_above: float) -> str:
+    """:func:`state_of_probability` with hysteresis: after a ``lost`` frame (``was_lost``), the state stays
+    ``"lost"`` while ``p < regain_above``. ``regain_above <= lost_below`` is no hysteresis."""
+    if was_lost and p < regain_above:
+        return "lost"
+    return state_of_probability(p, lost_below, tracked_above)
+
+
+def states_of_probabilities(p: Seq[float], lost_below: float, tracked_above: float, regain_above: float) -> list[str]:
+    """The states :func:`held_state` gives one sequence's probabilities ``p``, frame by frame from a
+    tracked start (the tracker's rule, for fitting and checking ``regain_above`` offline)."""
+    out: list[str] = []
+    lost = False
+    for v in p:
+        s = held_state(float(v), lost, lost_below, tracked_above, regain_above)
+        lost = s == "lost"
+        out.append(s)
+    return out
+
+
+def choose_regain_threshold(p: np.ndarray, on_target: np.ndarray, sequence_ids: Seq[Any], lost_below: float,
+                            tracked_above: float) -> float:
+    """The ``regain_above`` that maximises min(precision, recall) of ``lost`` on these frames, with the
+    hysteresis run over each sequence in order (``sequence_ids``: one id per frame, frames of a sequence
+    contiguous and in time order). Candidates: ``lost_below`` (no hysteresis), then every 0.01 up to 0.99;
+    a tie keeps the lower value (less hysteresis).
+    """
+    p = np.asarray(p, dtype=np.float64)
+    lost_truth = ~np.asarray(on_target, dtype=bool)
+    ids = list(sequence_ids)
+    if not (len(ids) == p.shape[0] == lost_truth.shape[0]):
+        raise ValueError(f"choose_regain_threshold: {p.shape[0]} probabilities, {lost_truth.shape[0]} truths, {len(ids)} ids")
+    if not lost_truth.any():
+        return float(lost_below)
+    bounds = [0] + [i for i in range(1, len(ids)) if ids[i] != ids[i - 1]] + [len(ids)]
+    candidates = [float(lost_below)] + [round(v, 2) for v in np.arange(0.01, 1.0, 0.01) if v > lost_below + 1e-9]
+    best, best_t = -1.0, float(lost_below)
+    for t in candidates:
+        said = np.zeros(p.shape[0], bool)
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            said[a:b] = [s == "lost" for s in states_of_probabilities(p[a:b], lost_below, tracked_above, t)]
+        if not said.any():
+            continue
+        tp = float((said & lost_truth).sum())
+        worst = min(tp / said.sum(), tp / lost_truth.sum())
+        if worst > best + 1e-12:
+            best, best_t = worst, t
+    return best_t
 
 
 def fit_logistic(X: np.ndarray, y: np.ndarray, l2: float = 1e-2, iterations: int = 50) -> np.ndarray:

@@ -571,20 +571,21 @@ class Tracker:
         st = self.state
         if cfg.state_model != "calibrated":
             return
-        f.score, f.state = calibrated_state(cfg, st.state_features)
-        st.disbelieved = st.disbelieved + 1 if (f.state == "lost" and f.flag != "not_found") else 0
-        if not (cfg.redetection and cfg.redetect_on_state and st.disbelieved >= cfg.redetect_after):
-            return
-        with self.timings.stage("classifier"), torch.no_grad(), torch_threads(cfg.small_op_threads):
-            found = redetect(self, f.img)
-        if found is not None:
-            st.disbelieved = 0
-            c_score = jump_to(self, found)
-            f.box = output_box(st)
-            st.last_score = c_score
-            jumped = Localization(f.flag, (0.0, 0.0), c_score, 0.0)
-            st.state_features = frame_evidence(st, f.img, jumped, f.flag, None, 0.0, f.predicted_box, f.box, True, 0)
-            f.score, f.state = calibrated_state(cfg, st.state_features)
+        f.score, f.state = calibrated_state(cfg, st.state_features, st.state_lost)
+        # the frame's own verdict (not the hysteresis' hold): found, but below state_lost_below
+        st.disbelieved = st.disbelieved + 1 if (f.score < cfg.state_lost_below and f.flag != "not_found") else 0
+        if cfg.redetection and cfg.redetect_on_state and st.disbelieved >= cfg.redetect_after:
+            with self.timings.stage("classifier"), torch.no_grad(), torch_threads(cfg.small_op_threads):
+                found = redetect(self, f.img)
+            if found is not None:
+                st.disbelieved = 0
+                c_score = jump_to(self, found)
+                f.box = output_box(st)
+                st.last_score = c_score
+                jumped = Localization(f.flag, (0.0, 0.0), c_score, 0.0)
+                st.state_features = frame_evidence(st, f.img, jumped, f.flag, None, 0.0, f.predicted_box, f.box, True, 0)
+                f.score, f.state = calibrated_state(cfg, st.state_features, st.state_lost)
+        st.state_lost = f.state == "lost"
 
     def _run_update_now(self, args: UpdateArgs) -> None:
         """The current frame's classifier update in the calling thread, after the queued ones; its
