@@ -305,3 +305,20 @@ def test_a_frame_the_state_model_disbelieves_is_not_learnt_from(lite0, gate):
         assert tr.classifier.num_stored == first
     else:
         assert tr.classifier.num_stored == first + len(outs)  # the toy target is found on every frame
+
+
+@pytest.mark.parametrize("learn_above", [0.0, 0.8])
+def test_the_learning_gate_can_ask_for_more_than_not_lost(lite0, learn_above):
+    """p = sigmoid(0.5) ~ 0.62 on every frame: above lost_below 0.5 (tracked), so the gate learns from
+    every frame unless ``state_learn_above`` asks for more than that (0.8: none)."""
+    frames, boxes = frames_with_target(6)
+    w = np.zeros(len(STATE_FEATURES) + 1)
+    w[0] = 0.5
+    tr = Tracker(lite0, None, quick(use_iou_net=False, overlap_stages=False, state_model="calibrated",
+                                   state_weights=tuple(w), state_lost_below=0.5, state_tracked_above=0.5,
+                                   state_gates_learning=True, state_learn_above=learn_above))
+    tr.initialize(frames[0], boxes[0])
+    first = tr.classifier.num_stored
+    outs = [tr.track(f) for f in frames[1:]]
+    assert all(o.state == "tracked" for o in outs)
+    assert tr.classifier.num_stored == (first if learn_above > 0.62 else first + len(outs))

@@ -444,6 +444,8 @@ class ExtensionsConfig:
             ``state_lost_below`` is not learnt from (no classifier memory sample, no hard-negative
             update, no re-detection template), whatever the classifier's flag: a patch over the
             target, or a look-alike the tracker slid onto, does not become the target's appearance.
+        state_learn_above: with ``state_gates_learning``, the gate's threshold when higher than
+            ``state_lost_below``: frames the model doubts, not only those it calls lost, are not learnt from.
     """
 
     # -- asynchronous filter update (beyond the paper)
@@ -491,6 +493,7 @@ class ExtensionsConfig:
     state_tracked_above: float = 0.8
     state_regain_above: float = 0.0
     state_gates_learning: bool = False
+    state_learn_above: float = 0.0
     redetect_on_state: bool = False
     weak_peak_ratio: float = 0.0
     weak_peak_flag: Literal["not_found", "uncertain"] = "not_found"

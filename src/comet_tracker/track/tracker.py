@@ -505,7 +505,8 @@ class Tracker:
         st.state_features = frame_evidence(st, f.img, f.loc, f.flag, f.refined, f.jump_px, f.predicted_box,
                                            output_box(st), redetected=False, lost_frames=0)
         if cfg.state_gates_learning and cfg.state_model == "calibrated":
-            f.believed = state_probability(cfg.state_weights, st.state_features) >= cfg.state_lost_below
+            f.believed = state_probability(cfg.state_weights, st.state_features) >= max(cfg.state_lost_below,
+                                                                                        cfg.state_learn_above)
 
     def _learn(self, f: _Frame) -> None:
         """Step 5: the frame's sample (normal or hard_negative flags the state model believes) and filter CG
