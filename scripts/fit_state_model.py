@@ -11,8 +11,8 @@ items such as ``occlusion=20+camera_shake=10``); each is tracked once per ``--se
 ``lost`` threshold and the hysteresis that holds ``lost`` (``state_regain_above``; ``--no-regain``: none)
 (:func:`comet_tracker.eval.state_fit.fit_state_model`) are written with their provenance and fit-set
 figures. ``--samples F.npz`` saves the collected frames; ``--add-samples F.npz`` (repeatable) fits
-frames saved so from other videos together with this run's. Fit only on videos the model was not trained on, and never on the
-sets you report (``../shared/data/real``, ``real_b``): check those with ``eval`` afterwards.
+frames saved so (other videos, other seeds) together with this run's. Fit only on videos the model
+was not trained on, and never on the sets you report (``../shared/data/real``, ``real_b``): check those with ``eval`` afterwards.
 With ``--check FILE`` nothing is fitted: the model runs with FILE's settings and the reported state's
 precision, recall and score calibration on these variants are printed.
 """

@@ -9,11 +9,11 @@ import pytest
 
 from comet_tracker.config import ConfigError
 from comet_tracker.eval.state_fit import (
-    StateSamples, calibration_error, collect_state_samples, fit_state_model, held_lost, lost_precision_recall,
+    StateSamples, calibration_error, collect_state_samples, fit_state_model, lost_precision_recall,
 )
 from comet_tracker.track.config import TrackerConfig
 from comet_tracker.track.state_model import (
-    STATE_FEATURES, StateEvidence, choose_lost_threshold, choose_regain_threshold, fit_logistic, held_state,
+    STATE_FEATURES, StateEvidence, choose_lost_threshold, choose_regain_threshold, fit_logistic, held_lost, held_state,
     patch_correlation, read_state_file, state_features, state_of_probability, state_probability,
     states_of_probabilities,
 )
@@ -137,8 +137,10 @@ def test_the_regain_threshold_is_chosen_on_sequences_in_order():
     ids2 = ["a"] * 16 + ["b"] * 10
     p2 = np.array([0.95] * 10 + [0.3] * 6 + [0.85] * 10)
     assert not held_lost(p2, ids2, 0.8, 0.8, 0.9)[16:].any()
-    with pytest.raises(ValueError, match="ids"):
+    with pytest.raises(ValueError, match="sequence ids"):
         choose_regain_threshold(p, on, ids[:-1], 0.8, 0.8)
+    with pytest.raises(ValueError, match="truths"):
+        choose_regain_threshold(p, on[:-1], ids, 0.8, 0.8)
 
 
 def test_samples_round_trip_and_refuse_other_features(tmp_path):
@@ -178,6 +180,8 @@ def test_config_checks_the_state_model():
         TrackerConfig(state_model="oracle")
     with pytest.raises(ConfigError, match="state_regain_above"):
         TrackerConfig(state_regain_above=1.5)
+    with pytest.raises(ConfigError, match="state_learn_above"):
+        TrackerConfig(state_learn_above=-0.1)
 
 
 def test_state_file_must_match_this_version_features(tmp_path):

@@ -17,10 +17,10 @@ from typing import Any, Callable, Iterable, Optional
 import numpy as np
 
 from ..data.sequence import Sequence
-from ..track.state_model import STATE_FEATURES, choose_lost_threshold, choose_regain_threshold, fit_logistic, states_of_probabilities
+from ..track.state_model import STATE_FEATURES, choose_lost_threshold, choose_regain_threshold, fit_logistic, held_lost
 from .metrics import lost_counts, on_target_frames
 
-__all__ = ["StateSamples", "collect_state_samples", "fit_state_model", "held_lost", "calibration_error", "lost_precision_recall",
+__all__ = ["StateSamples", "collect_state_samples", "fit_state_model", "calibration_error", "lost_precision_recall",
            "summarize_states", "run_many"]
 
 
@@ -155,18 +155,6 @@ def fit_state_model(samples: StateSamples, l2: float = 1e-2, tracked_above: floa
                 "frame_lost_precision": frame_precision, "frame_lost_recall": frame_recall,
                 **calibration_error(p, samples.on_target)},
     }
-
-
-def held_lost(p: np.ndarray, sources: list[str], lost_below: float, tracked_above: float,
-              regain_above: float) -> np.ndarray:
-    """Which frames the tracker's rule (with its ``lost`` hysteresis) calls lost, run per source in order."""
-    said = np.zeros(len(sources), bool)
-    start = 0
-    for i in range(1, len(sources) + 1):
-        if i == len(sources) or sources[i] != sources[start]:
-            said[start:i] = [s == "lost" for s in states_of_probabilities(p[start:i], lost_below, tracked_above, regain_above)]
-            start = i
-    return said
 
 
 def summarize_states(samples: StateSamples) -> dict[str, Any]:

@@ -539,9 +539,9 @@ class ExtensionsConfig:
         if not (0.0 <= lo <= hi <= 1.0):
             raise ConfigError(f"state_lost_below and state_tracked_above: expected 0 <= lost_below <= tracked_above <= 1, "
                               f"got {self.state_lost_below!r} and {self.state_tracked_above!r}")
-        if not (0.0 <= float(self.state_regain_above) <= 1.0):
-            raise ConfigError(f"state_regain_above: expected a probability in [0, 1] (0: no hysteresis), "
-                              f"got {self.state_regain_above!r}")
+        for name, v in (("state_regain_above", self.state_regain_above), ("state_learn_above", self.state_learn_above)):
+            if not (0.0 <= float(v) <= 1.0):
+                raise ConfigError(f"{name}: expected a probability in [0, 1] (0: off), got {v!r}")
         if self.weak_peak_flag not in ("not_found", "uncertain"):
             raise ConfigError(f"weak_peak_flag: expected 'not_found' or 'uncertain', got {self.weak_peak_flag!r}")
         _count("typical_score_warmup", self.typical_score_warmup)

@@ -40,6 +40,7 @@ __all__ = [
     "state_of_probability",
     "held_state",
     "states_of_probabilities",
+    "held_lost",
     "choose_regain_threshold",
     "fit_logistic",
     "choose_lost_threshold",
@@ -180,27 +181,39 @@ def states_of_probabilities(p: Seq[float], lost_below: float, tracked_above: flo
     return out
 
 
+def held_lost(p: np.ndarray, sequence_ids: Seq[Any], lost_below: float, tracked_above: float,
+              regain_above: float) -> np.ndarray:
+    """Which frames :func:`states_of_probabilities` calls ``lost``, run over each sequence in order
+    (``sequence_ids``: one id per frame, a sequence's frames contiguous and in time order)."""
+    p = np.asarray(p, dtype=np.float64)
+    ids = list(sequence_ids)
+    if len(ids) != p.shape[0]:
+        raise ValueError(f"held_lost: {p.shape[0]} probabilities but {len(ids)} sequence ids")
+    said = np.zeros(p.shape[0], bool)
+    start = 0
+    for i in range(1, len(ids) + 1):
+        if i == len(ids) or ids[i] != ids[start]:
+            said[start:i] = [s == "lost" for s in states_of_probabilities(p[start:i], lost_below, tracked_above, regain_above)]
+            start = i
+    return said
+
+
 def choose_regain_threshold(p: np.ndarray, on_target: np.ndarray, sequence_ids: Seq[Any], lost_below: float,
                             tracked_above: float) -> float:
     """The ``regain_above`` that maximises min(precision, recall) of ``lost`` on these frames, with the
-    hysteresis run over each sequence in order (``sequence_ids``: one id per frame, frames of a sequence
-    contiguous and in time order). Candidates: ``lost_below`` (no hysteresis), then every 0.01 up to 0.99;
-    a tie keeps the lower value (less hysteresis).
+    hysteresis run over each sequence in order (:func:`held_lost`). Candidates: ``lost_below`` (no
+    hysteresis), then every 0.01 up to 0.99; a tie keeps the lower value (less hysteresis).
     """
     p = np.asarray(p, dtype=np.float64)
     lost_truth = ~np.asarray(on_target, dtype=bool)
-    ids = list(sequence_ids)
-    if not (len(ids) == p.shape[0] == lost_truth.shape[0]):
-        raise ValueError(f"choose_regain_threshold: {p.shape[0]} probabilities, {lost_truth.shape[0]} truths, {len(ids)} ids")
+    if lost_truth.shape[0] != p.shape[0]:
+        raise ValueError(f"choose_regain_threshold: {p.shape[0]} probabilities but {lost_truth.shape[0]} truths")
     if not lost_truth.any():
         return float(lost_below)
-    bounds = [0] + [i for i in range(1, len(ids)) if ids[i] != ids[i - 1]] + [len(ids)]
     candidates = [float(lost_below)] + [round(v, 2) for v in np.arange(0.01, 1.0, 0.01) if v > lost_below + 1e-9]
     best, best_t = -1.0, float(lost_below)
     for t in candidates:
-        said = np.zeros(p.shape[0], bool)
-        for a, b in zip(bounds[:-1], bounds[1:]):
-            said[a:b] = [s == "lost" for s in states_of_probabilities(p[a:b], lost_below, tracked_above, t)]
+        said = held_lost(p, sequence_ids, lost_below, tracked_above, t)
         if not said.any():
             continue
         tp = float((said & lost_truth).sum())
