@@ -11,7 +11,8 @@ items such as ``occlusion=20+camera_shake=10``); each is tracked once per ``--se
 ``lost`` threshold and the hysteresis that holds ``lost`` (``state_regain_above``; ``--no-regain``: none)
 (:func:`comet_tracker.eval.state_fit.fit_state_model`) are written with their provenance and fit-set
 figures. ``--samples F.npz`` saves the collected frames; ``--add-samples F.npz`` (repeatable) fits
-frames saved so (other videos, other seeds) together with this run's. Fit only on videos the model
+frames saved so (other videos, other seeds) together with this run's, or, without ``--root``, alone
+(a refit without tracking again). Fit only on videos the model
 was not trained on, and never on the sets you report (``../shared/data/real``, ``real_b``): check those with ``eval`` afterwards.
 With ``--check FILE`` nothing is fitted: the model runs with FILE's settings and the reported state's
 precision, recall and score calibration on these variants are printed.
@@ -34,11 +35,11 @@ from comet_tracker.eval.state_fit import StateSamples, fit_state_model, run_many
 from comet_tracker.track.state_model import STATE_FEATURES, read_state_file
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--model", default="comet-lite0")
     ap.add_argument("--dataset", default="folder")
-    ap.add_argument("--root", type=Path, required=True)
+    ap.add_argument("--root", type=Path, default=None, help="the videos to track (omit to fit --add-samples alone)")
     ap.add_argument("--sequences", default=None)
     ap.add_argument("--dataset-option", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--variant", action="append", default=[], help="clean, or eval --perturb items joined by +")
@@ -52,9 +53,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--check", type=Path, default=None, help="a .state.json to measure instead of fitting")
     ap.add_argument("--samples", type=Path, default=None, help="also save the collected frames (.npz)")
     ap.add_argument("--add-samples", type=Path, action="append", default=[], metavar="NPZ",
-                    help="frames saved by an earlier --samples (another dataset), fitted together with these; repeatable")
-    args = ap.parse_args(argv)
+                    help="frames saved by an earlier --samples (other videos or seeds), fitted together with these; repeatable")
+    return ap
 
+
+def _collect(args: argparse.Namespace, overrides: dict) -> tuple[StateSamples, list[str]]:
+    """Track every (variant, sequence) of ``--root`` once per seed; the frames and the variants."""
     options = dict(parse_overrides(args.dataset_option))
     base = load_dataset(args.dataset, args.root, sequences=args.sequences, **options)
     variants = args.variant or ["clean"]
@@ -63,39 +67,56 @@ def main(argv: list[str] | None = None) -> int:
         perts = [] if v == "clean" else parse_perturbations(v.split("+"))
         jobs += [(perturb_sequence(s, perts), v) for s in base]
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+
+    def make(seed: int):
+        return load_tracker(args.model, seed=seed, **overrides)
+
+    return run_many(make, jobs, seeds, progress=lambda line: print(line, file=sys.stderr, flush=True)), variants
+
+
+def _provenance(samples: StateSamples) -> dict:
+    """Sequences, variants and seeds of the fitted frames, read from their sources ("seq|variant|seed=k")."""
+    parts = [src.split("|") for src in samples.sources]
+    return {"sequences": sorted({p[0] for p in parts}),
+            "variants": sorted({p[1] for p in parts if len(p) > 1}),
+            "seeds": sorted({int(p[2].split("=", 1)[1]) for p in parts if len(p) > 2 and p[2].startswith("seed=")})}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.root is None and (args.check is not None or not args.add_samples):
+        _parser().error("--root is needed, unless fitting --add-samples alone")
     overrides = dict(parse_overrides(args.set))
     if args.check is not None:
         overrides.update(read_state_file(args.check))
     else:
         overrides["state_model"] = "classifier"
-
-    def make(seed: int):
-        return load_tracker(args.model, seed=seed, **overrides)
-
-    samples = run_many(make, jobs, seeds, progress=lambda line: print(line, file=sys.stderr, flush=True))
-    if args.samples is not None:
-        samples.save(args.samples)
-    if args.check is not None:
-        by_variant = {}
-        for v in variants:
-            idx = [i for i, src in enumerate(samples.sources) if src.split("|")[1] == v]
-            by_variant[v] = summarize_states(samples.subset(idx))
-        print(json.dumps({"overall": summarize_states(samples), "variants": by_variant}, indent=2))
-        return 0
-    added = []
+    samples = StateSamples()
+    if args.root is not None:
+        samples, variants = _collect(args, overrides)
+        if args.samples is not None:
+            samples.save(args.samples)
+        if args.check is not None:
+            by_variant = {}
+            for v in variants:
+                idx = [i for i, src in enumerate(samples.sources) if src.split("|")[1] == v]
+                by_variant[v] = summarize_states(samples.subset(idx))
+            print(json.dumps({"overall": summarize_states(samples), "variants": by_variant}, indent=2))
+            return 0
+    files = []
     for extra in args.add_samples:  # after --samples: that file keeps this run's frames only
         more = StateSamples.load(extra)
         samples.extend(more)
-        added.append({"file": extra.name, "frames": len(more), "sequences": sorted({s.split("|")[0] for s in more.sources})})
+        files.append({"file": extra.name, "frames": len(more)})
     fitted = fit_state_model(samples, l2=args.l2, tracked_above=args.tracked_above, regain=not args.no_regain)
     doc = {
         "features": list(STATE_FEATURES),
         "tracker": fitted["tracker"],
         "fit": {
             **fitted["fit"],
-            "model": args.model, "dataset": args.dataset, "root": args.root.name,
-            "sequences": sorted({s.name for s in base}), "dataset_options": options, "variants": variants,
-            "seeds": seeds, "added_samples": added, "l2": args.l2,
+            "model": args.model, "dataset": args.dataset, "root": args.root.name if args.root else None,
+            "dataset_options": dict(parse_overrides(args.dataset_option)), **_provenance(samples),
+            "sample_files": files, "l2": args.l2,
             "overrides": {k: v for k, v in overrides.items() if k != "state_model"},
             "created_utc": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
         },

@@ -65,6 +65,19 @@ def test_score_drop_is_against_the_running_mean_of_earlier_frames():
     assert _features(evidence=ev, score=0.72)[FEATURE["score_drop"]] == pytest.approx(0.0, abs=1e-12)
 
 
+def test_recent_not_found_remembers_losses_that_a_weak_find_does_not_reset():
+    """lost_frames restarts at 0 on any found frame; recent_not_found keeps a running mean (newest weight
+    0.2) of the not-found flag, so a weak find between lost frames still reads as a recent loss."""
+    ev = StateEvidence(first_area=200.0)
+    assert _features(evidence=ev)[FEATURE["recent_not_found"]] == 0.0
+    for k in range(3):
+        f = _features(evidence=ev, flag="not_found", lost_frames=k + 1)
+    assert f[FEATURE["recent_not_found"]] == pytest.approx(1 - 0.8 ** 3)
+    f = _features(evidence=ev, flag="normal", lost_frames=0)  # a find between losses
+    assert f[FEATURE["lost_frames"]] == 0.0
+    assert f[FEATURE["recent_not_found"]] == pytest.approx(0.8 * (1 - 0.8 ** 3))
+
+
 def test_patch_correlation():
     rng = np.random.default_rng(0)
     t = (rng.random((12, 16)) * 255).astype(np.uint8)
@@ -269,7 +282,7 @@ def test_collected_samples_mark_hidden_frames_off_the_target(lite0):
     assert fitted["tracker"]["state_model"] == "calibrated" and len(fitted["tracker"]["state_weights"]) == len(STATE_FEATURES) + 1
     assert fitted["fit"]["frames"] == 7
     t = fitted["tracker"]
-    assert t["state_lost_below"] <= t["state_regain_above"] < 1.0
+    assert t["state_regain_above"] == 0.0 or t["state_lost_below"] < t["state_regain_above"] < 1.0
     assert fit_state_model(s, l2=1e-2, regain=False)["tracker"]["state_regain_above"] == 0.0
     both = StateSamples()
     both.extend(s)

@@ -132,7 +132,7 @@ def fit_state_model(samples: StateSamples, l2: float = 1e-2, tracked_above: floa
     The weights and ``state_lost_below`` are fitted frame by frame; then, with ``regain``,
     ``state_regain_above`` (the hysteresis that holds ``lost``) on the same frames run in order per
     source (:func:`~comet_tracker.track.state_model.choose_regain_threshold`; a value at
-    ``state_lost_below`` means none helps). The fit-set figures are of the state with both.
+    ``state_lost_below`` means none helps, written as 0: off). The fit-set figures are of the state with both.
     Returns ``{"tracker": {state_* settings}, "fit": {frames, lost share, precision, recall, ece, brier}}``.
     """
     if len(samples) == 0:
@@ -144,6 +144,8 @@ def fit_state_model(samples: StateSamples, l2: float = 1e-2, tracked_above: floa
     frame_precision, frame_recall = lost_precision_recall(p < lost_below, samples.on_target)
     regain_above = (choose_regain_threshold(p, samples.on_target, samples.sources, lost_below, tracked_above)
                     if regain else 0.0)
+    if regain_above <= lost_below:
+        regain_above = 0.0  # no hold helps: written as off
     said = held_lost(p, samples.sources, lost_below, tracked_above, regain_above)
     precision, recall = lost_precision_recall(said, samples.on_target)
     return {

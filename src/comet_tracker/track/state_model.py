@@ -62,9 +62,11 @@ STATE_FEATURES: tuple[str, ...] = (
     "redetected",        # 1 on the frame a re-detection jumped to a candidate
     "appearance",        # normalised cross-correlation of the box's pixels with the first frame's target
     "size_change",       # |log(box area / first box area)| (clipped to 3)
+    "recent_not_found",  # running mean of the not-found flag over recent frames, this one included
 )
 
 _SCORE_EMA = 0.3  # weight of the newest frame in score_drop's running mean
+_NOT_FOUND_EMA = 0.2  # weight of the newest frame in recent_not_found's running mean
 
 
 @dataclass
@@ -72,6 +74,7 @@ class StateEvidence:
     """Per-sequence running state for :func:`state_features` (reset at ``initialize``)."""
 
     score_mean: Optional[float] = None
+    not_found_mean: float = 0.0
     first_area: float = 1.0
     first_patch: Optional[np.ndarray] = None  # grey, the first frame's target
 
@@ -115,6 +118,8 @@ def state_features(
     mean = evidence.score_mean if evidence.score_mean is not None else s1
     drop = _clip(mean - s1, -1.0, 1.5)
     evidence.score_mean = (1.0 - _SCORE_EMA) * mean + _SCORE_EMA * s1
+    not_found = 1.0 if flag == "not_found" else 0.0
+    evidence.not_found_mean = (1.0 - _NOT_FOUND_EMA) * evidence.not_found_mean + _NOT_FOUND_EMA * not_found
     ratio = _clip(second_score / s1, 0.0, 2.0) if s1 > 1e-3 else 0.0
     w, h = max(float(box[2]), 1.0), max(float(box[3]), 1.0)
     outside = outside_share(predicted_box, image_wh)
@@ -131,6 +136,7 @@ def state_features(
         1.0 if redetected else 0.0,
         _clip(appearance, -1.0, 1.0) if appearance is not None else 0.0,
         _clip(abs(math.log(w * h / max(evidence.first_area, 1e-6))), 0.0, 3.0),
+        evidence.not_found_mean,
     ], dtype=np.float64)
 
 
