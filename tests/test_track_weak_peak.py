@@ -77,6 +77,28 @@ def test_the_typical_peak_starts_after_the_warmup(lite0):
     assert no_warmup[0] is not None and typical[hidden[0] - 1] < no_warmup[hidden[0] - 1]  # the early high peaks left out
 
 
+def test_a_vetoed_frame_stays_out_of_the_typical_peak(lite0, monkeypatch):
+    """While the out-of-view veto holds, whatever the classifier finds in view is not the target, so its
+    peak must not move the typical peak (the veto is forced on three frames here, through the step that
+    decides it, ``expected_target``)."""
+    import comet_tracker.track.tracker as tracker_module
+
+    real = tracker_module.expected_target
+    calls = {"n": 0}
+    vetoed = {4, 5, 6}  # the 4th to 6th track calls
+
+    def forced(st, cfg, img):
+        calls["n"] += 1
+        box, out_of_view = real(st, cfg, img)
+        return box, out_of_view or calls["n"] in vetoed
+
+    monkeypatch.setattr(tracker_module, "expected_target", forced)
+    outs, _, typical = run(lite0, weak_peak_ratio=0.5)
+    assert all(outs[i - 1].state == "lost" for i in vetoed)
+    assert typical[3] == typical[4] == typical[5] == typical[2] is not None  # calls 4-6: unchanged
+    assert typical[6] != typical[5]  # the next found frame counts again
+
+
 def test_weak_peak_settings_are_checked():
     for bad in ({"weak_peak_ratio": -0.1}, {"weak_peak_ratio": 1.5}, {"weak_peak_ratio": float("nan")},
                 {"weak_peak_flag": "normal"}, {"typical_score_rate": 0.0}, {"typical_score_rate": 1.5},

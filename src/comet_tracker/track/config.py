@@ -414,12 +414,9 @@ class ExtensionsConfig:
             below ``state_lost_below``, ``"tracked"`` from ``state_tracked_above``, else
             ``"uncertain"``. Only what is reported changes: the boxes are the same either way,
             unless ``state_gates_learning``.
-        state_regain_above: with the calibrated state, hysteresis on ``lost``: once a frame is
-            ``"lost"``, the following frames stay ``"lost"`` until the probability reaches this
-            value (0, or anything up to ``state_lost_below``: off, every frame on its own). After a
-            loss the tracker has to show more evidence before it says it has the target again: a
-            patch over the target or a look-alike near it often scores just above
-            ``state_lost_below`` for a frame or two. ``score`` stays the frame's own probability.
+        state_regain_above: with the calibrated state, hysteresis on ``lost``: after a ``"lost"`` frame,
+            frames stay ``"lost"`` until the probability reaches this value (0, or up to
+            ``state_lost_below``: off); ``score`` stays the frame's own probability.
         redetect_on_state: with ``redetection`` and the calibrated state, re-detection also runs
             when the classifier keeps finding something that the state model has called lost for
             ``redetect_after`` frames running (the tracker has slid onto a look-alike or an
@@ -520,7 +517,8 @@ class ExtensionsConfig:
         if not (math.isfinite(float(self.redetect_min_agreement)) and -1.0 <= self.redetect_min_agreement <= 1.0):
             raise ConfigError(f"redetect_min_agreement: expected a value in [-1, 1], got {self.redetect_min_agreement!r}")
         for name in ("redetect_min_score", "redetect_min_iou", "redetect_ring_min_score", "redetect_lookalike_ratio",
-                     "scale_filter_weight", "scale_filter_aspect_weight", "weak_peak_ratio"):
+                     "scale_filter_weight", "scale_filter_aspect_weight", "weak_peak_ratio", "state_regain_above",
+                     "state_learn_above"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise ConfigError(f"{name}: expected a value in [0, 1], got {getattr(self, name)!r}")
@@ -539,18 +537,15 @@ class ExtensionsConfig:
         if not (0.0 <= lo <= hi <= 1.0):
             raise ConfigError(f"state_lost_below and state_tracked_above: expected 0 <= lost_below <= tracked_above <= 1, "
                               f"got {self.state_lost_below!r} and {self.state_tracked_above!r}")
-        for name, v in (("state_regain_above", self.state_regain_above), ("state_learn_above", self.state_learn_above)):
-            if not (0.0 <= float(v) <= 1.0):
-                raise ConfigError(f"{name}: expected a probability in [0, 1] (0: off), got {v!r}")
         if self.weak_peak_flag not in ("not_found", "uncertain"):
             raise ConfigError(f"weak_peak_flag: expected 'not_found' or 'uncertain', got {self.weak_peak_flag!r}")
         _count("typical_score_warmup", self.typical_score_warmup)
-        if not (0.0 < self.typical_score_rate <= 1.0):
-            raise ConfigError(f"typical_score_rate: expected a value in (0, 1], got {self.typical_score_rate!r}")
-        if not (0.0 < self.size_update_rate <= 1.0):
-            raise ConfigError(f"size_update_rate: expected a value in (0, 1], got {self.size_update_rate!r}")
-        if not (0.0 <= self.size_update_margin < 1.0):
-            raise ConfigError(f"size_update_margin: expected a value in [0, 1), got {self.size_update_margin!r}")
+        for name in ("typical_score_rate", "size_update_rate", "scale_filter_rate"):
+            if not (0.0 < getattr(self, name) <= 1.0):
+                raise ConfigError(f"{name}: expected a value in (0, 1], got {getattr(self, name)!r}")
+        for name in ("size_update_margin", "min_size_update_iou"):
+            if not (0.0 <= getattr(self, name) < 1.0):
+                raise ConfigError(f"{name}: expected a value in [0, 1), got {getattr(self, name)!r}")
         if not (math.isfinite(float(self.size_bias_correction)) and abs(float(self.size_bias_correction)) <= 0.5):
             raise ConfigError(f"size_bias_correction: expected a log-scale offset in [-0.5, 0.5], got {self.size_bias_correction!r}")
         if self.scale_filter not in ("none", "dsst"):
@@ -561,10 +556,6 @@ class ExtensionsConfig:
                 raise ConfigError(f"{name}: expected an odd count >= 3, got {getattr(self, name)!r}")
         if not (1.0 < self.scale_filter_step <= 1.2):
             raise ConfigError(f"scale_filter_step: expected a factor in (1, 1.2], got {self.scale_filter_step!r}")
-        if not (0.0 < self.scale_filter_rate <= 1.0):
-            raise ConfigError(f"scale_filter_rate: expected a value in (0, 1], got {self.scale_filter_rate!r}")
-        if not (0.0 <= self.min_size_update_iou < 1.0):
-            raise ConfigError(f"min_size_update_iou: expected a value in [0, 1), got {self.min_size_update_iou!r}")
         for name in ("max_scale_change", "max_aspect_change"):
             v = float(getattr(self, name))
             if not (v == 0.0 or (math.isfinite(v) and v >= 1.0)):

@@ -458,11 +458,12 @@ class Tracker:
             if cfg.use_classifier:
                 f.loc = clf.localize(clf.scores(f.z, st.score_filter), tuple(st.target_sz / st.target_scale), st.crop_size,
                                      st.weak_below(cfg.weak_peak_ratio), cfg.weak_peak_flag)
-                st.note_score(f.loc.flag, f.loc.score, cfg.typical_score_rate, cfg.typical_score_warmup)
             else:
                 f.loc = Localization("normal", (0.0, 0.0), st.last_score)
             if f.out_of_view:
                 f.loc = Localization("not_found", (0.0, 0.0), 0.0, 0.0)
+            elif cfg.use_classifier:  # a vetoed frame's peak is something else in view: not the target's level
+                st.note_score(f.loc.flag, f.loc.score, cfg.typical_score_rate, cfg.typical_score_warmup)
 
     def _move_and_refine(self, f: _Frame) -> None:
         """Step 3, unless not_found: move to the classifier's peak, then (with a head) Algorithm 2 in
