@@ -57,9 +57,8 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _collect(args: argparse.Namespace, overrides: dict) -> tuple[StateSamples, list[str]]:
+def _collect(args: argparse.Namespace, options: dict, overrides: dict) -> tuple[StateSamples, list[str]]:
     """Track every (variant, sequence) of ``--root`` once per seed; the frames and the variants."""
-    options = dict(parse_overrides(args.dataset_option))
     base = load_dataset(args.dataset, args.root, sequences=args.sequences, **options)
     variants = args.variant or ["clean"]
     jobs = []
@@ -83,9 +82,11 @@ def _provenance(samples: StateSamples) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    ap = _parser()
+    args = ap.parse_args(argv)
     if args.root is None and (args.check is not None or not args.add_samples):
-        _parser().error("--root is needed, unless fitting --add-samples alone")
+        ap.error("--root is needed, unless fitting --add-samples alone")
+    options = dict(parse_overrides(args.dataset_option))
     overrides = dict(parse_overrides(args.set))
     if args.check is not None:
         overrides.update(read_state_file(args.check))
@@ -93,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         overrides["state_model"] = "classifier"
     samples = StateSamples()
     if args.root is not None:
-        samples, variants = _collect(args, overrides)
+        samples, variants = _collect(args, options, overrides)
         if args.samples is not None:
             samples.save(args.samples)
         if args.check is not None:
@@ -115,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         "fit": {
             **fitted["fit"],
             "model": args.model, "dataset": args.dataset, "root": args.root.name if args.root else None,
-            "dataset_options": dict(parse_overrides(args.dataset_option)), **_provenance(samples),
+            "dataset_options": options, **_provenance(samples),
             "sample_files": files, "l2": args.l2,
             "overrides": {k: v for k, v in overrides.items() if k != "state_model"},
             "created_utc": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
