@@ -94,7 +94,8 @@ _R50_BACKBONE_HINT = (
 
 
 def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, state_file: Optional[str] = None,
-                 ring_tiles: int = 0, scale_filter_weight: float = 0.0, aspect_weight: float = 0.0) -> ZooEntry:
+                 ring_tiles: int = 0, scale_filter_weight: float = 0.0, aspect_weight: float = 0.0,
+                 refinement_boxes: int = 10) -> ZooEntry:
     """A preset of the bundled comet-lite0 head: its tracker settings differ, the file is the same.
 
     Beyond the paper, for drone video (README "Drone video"): camera-motion compensation and
@@ -107,8 +108,10 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
     ``state_file``. For speed (README "Speed"):
     a ``crop`` px search crop covering ``crop / 288`` of the paper's search area of 5 target sizes,
     so the target keeps the pixel size the head was trained at and only the context shrinks (the
-    backbone sees ``(crop / 288)**2`` of the paper's pixels), and ``refinement_steps`` Algorithm-2
-    steps instead of 5; chosen on the five held-out training videos (the cards). README "Speed" lists
+    backbone sees ``(crop / 288)**2`` of the paper's pixels), ``refinement_steps`` Algorithm-2
+    steps instead of 5 and ``refinement_boxes`` boxes ``N`` (the classifier's box and
+    ``refinement_boxes - 1`` jittered ones) instead of 10; chosen on the five held-out training
+    videos and the generated clips (the cards). README "Speed" lists
     the ``--set`` values that restore the paper's tracker.
     """
     scale = ({"scale_filter": "dsst", "scale_filter_weight": float(scale_filter_weight),
@@ -125,7 +128,7 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
             "camera_motion_compensation": True, "redetection": True, "out_of_view_veto": True,
             "min_image_sample_size": float(crop) ** 2, "max_image_sample_size": float(crop) ** 2,
             "search_area_scale": 5.0 * crop / 288.0, "box_refinement_iter": int(refinement_steps),
-            "redetect_ring_tiles": int(ring_tiles),
+            "num_init_random_boxes": int(refinement_boxes) - 1, "redetect_ring_tiles": int(ring_tiles),
             **scale,
         },
         state_file=state_file,
@@ -139,13 +142,14 @@ ZOO: dict[str, ZooEntry] = {
             "comet-lite0",
             "COMET (MSAF + BAM + IoU/CLE heads) on EfficientNet-Lite0; the default, laptop-CPU model",
             crop=192, refinement_steps=2, state_file="comet-lite0.state.json", ring_tiles=2, scale_filter_weight=0.5,
-            aspect_weight=0.25,
+            aspect_weight=0.25, refinement_boxes=6,
         ),
         _comet_lite0(
             "comet-lite0-fast",
             "comet-lite0's head with a 128x128 search crop and one refinement step, for slower CPUs "
             "(card: weights/comet-lite0-fast.md)",
             crop=128, refinement_steps=1, state_file="comet-lite0-fast.state.json", scale_filter_weight=0.5,
+            refinement_boxes=6,
         ),
         ZooEntry(
             name="atom-lite0",
