@@ -7,6 +7,10 @@ call is the tracker's own: ``refine_boxes`` with its closed-form box gradients (
 frames of a generated clip. Use it to price a head shape before training one.
 
     python benchmarks/refinement_cost.py [--variant fc_channels=128] [--variant test_pool_size=3,fc_channels=128]
+    python benchmarks/refinement_cost.py --variant num_init_random_boxes=9 --variant ""  # N = 10 against the preset's N
+
+A variant's ``TrackerConfig`` fields (``num_init_random_boxes``, ``box_refinement_iter``, ...) override
+the preset's tracker settings; its other keys are ``NetworkConfig`` fields.
 """
 from __future__ import annotations
 
@@ -26,6 +30,7 @@ from comet_tracker.models import build_network
 from comet_tracker.models.checkpoint import save_head
 from comet_tracker.models.zoo import get_entry
 from comet_tracker.track.box_update import refine_kwargs
+from comet_tracker.track.config import TRACKER_CONFIG_ALIASES
 from comet_tracker.track.refine import jitter_boxes, refine_boxes
 from comet_tracker.track.tracker import load_tracker
 
@@ -43,7 +48,7 @@ def cpu_ms_once(fn, calls: int = 50) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--variant", action="append", default=None,
-                    help="comma-separated NetworkConfig overrides ('' = the shipped widths); repeatable")
+                    help="comma-separated NetworkConfig or TrackerConfig overrides ('' = the shipped widths and the preset's settings); repeatable")
     ap.add_argument("--preset", default="comet-lite0", help="zoo entry whose tracker settings are used")
     ap.add_argument("--rounds", type=int, default=5, help="interleaved timing rounds (best of them is reported)")
     args = ap.parse_args()
@@ -57,11 +62,12 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for k, text in enumerate(variants):
             kw = dict(parse_overrides([t for t in text.split(",") if t]))
+            tracker_kw = {key: kw.pop(key) for key in list(kw) if key in TRACKER_CONFIG_ALIASES}
             torch.manual_seed(0)
             net = build_network("comet", "efficientnet_lite0", **kw)
             path = Path(tmp) / f"head{k}.safetensors"
             save_head(net, path)
-            tracker = load_tracker(str(path), **settings)
+            tracker = load_tracker(str(path), **{**settings, **tracker_kw})
             trackers.append(tracker)
             tracker.initialize(seq.frame(0), seq.boxes[0])
             for i in range(1, 4):
@@ -91,7 +97,7 @@ def main() -> None:
         ref = min(t[0] for t in times[text])
         stream = min(t[1] for t in times[text])
         _, _, params, n, steps = calls[text]
-        print(f"  {text or 'shipped widths':34s} refinement (N={n}, {steps} steps) {ref:5.2f} ms "
+        print(f"  {text or 'shipped widths, preset settings':34s} refinement (N={n}, {steps} steps) {ref:5.2f} ms "
               f"({ref / base:.2f}x the first), test stream {stream:5.2f} ms, head {params:.2f} M params")
     for tracker in trackers:
         tracker.close()
