@@ -60,3 +60,18 @@ def test_ring_tiles_setting_is_checked():
     assert TrackerConfig().redetect_ring_min_score > TrackerConfig().redetect_min_score
     with pytest.raises(ConfigError, match="redetect_ring_min_score"):
         TrackerConfig(redetect_ring_min_score=1.5)
+
+
+def test_a_search_started_by_the_state_walks_the_ring_by_its_own_count():
+    """With redetect_on_state the classifier still finds something, so its loss count stays 0; the
+    search's own frame count must move the ring on, or every frame would look at the same tiles."""
+    st = _state((320, 240), lost=0)
+    assert [tuple(c) for c in ring_candidates(st, 2, redetect_after=5)] == [(320, 140), (420, 240)]
+    assert [tuple(c) for c in ring_candidates(st, 2, redetect_after=5, step=0)] == [(320, 140), (420, 240)]
+    assert [tuple(c) for c in ring_candidates(st, 2, redetect_after=5, step=1)] == [(320, 340), (220, 240)]
+    # the same walk as the classifier's loss count gives
+    for k in range(40):
+        st.lost_frames = 5 + k
+        by_loss = [tuple(c) for c in ring_candidates(st, 2, redetect_after=5)]
+        st.lost_frames = 0
+        assert [tuple(c) for c in ring_candidates(st, 2, redetect_after=5, step=k)] == by_loss

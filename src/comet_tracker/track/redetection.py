@@ -130,11 +130,14 @@ def _ring_offset_array(rings: int) -> np.ndarray:
     return a
 
 
-def ring_candidates(st: "SequenceState", count: int, redetect_after: int) -> list[np.ndarray]:
+def ring_candidates(st: "SequenceState", count: int, redetect_after: int, step: Optional[int] = None) -> list[np.ndarray]:
     """The ``count`` tile centres (image px) of this lost frame: the ring tiles around the lost position
     (one search-region side apart), taken in :func:`ring_offsets` order from where the previous lost
     frame stopped and around again once the frame is covered. Tiles whose centre is off the frame are
-    skipped."""
+    skipped. ``step`` is how many re-detection frames came before this one in the current search
+    (``None``: ``lost_frames - redetect_after``, the classifier's loss count; a search started by the
+    calibrated state, ``redetect_on_state``, counts its own frames, since the classifier's count stays
+    0 while it finds something)."""
     if count <= 0:
         return []
     W, H = st.image_wh
@@ -144,7 +147,8 @@ def ring_candidates(st: "SequenceState", count: int, redetect_after: int) -> lis
     tiles = tiles[(tiles[:, 0] >= 0.0) & (tiles[:, 0] < W) & (tiles[:, 1] >= 0.0) & (tiles[:, 1] < H)]
     if len(tiles) == 0:
         return []
-    start = (max(0, st.lost_frames - redetect_after) * count) % len(tiles)
+    k = st.lost_frames - redetect_after if step is None else step
+    start = (max(0, k) * count) % len(tiles)
     return [tiles[(start + k) % len(tiles)] for k in range(min(count, len(tiles)))]
 
 
@@ -157,7 +161,7 @@ def template_agreement(img: np.ndarray, st: "SequenceState", pos: np.ndarray, si
     return max((v for v in scores if v is not None), default=-1.0)
 
 
-def redetect(tracker: "Tracker", img: np.ndarray) -> Optional[Found]:
+def redetect(tracker: "Tracker", img: np.ndarray, step: Optional[int] = None) -> Optional[Found]:
     """Coarse-to-fine search of the whole frame ``img`` for ``tracker``'s lost target (module docstring).
 
     Each candidate (template peak or ring tile) gets a search crop through the tracker's backbone and
@@ -165,7 +169,7 @@ def redetect(tracker: "Tracker", img: np.ndarray) -> Optional[Found]:
     (the target may have changed size while hidden), whose fitted box must have a predicted IoU of at
     least ``redetect_min_iou``. Returns the best confirmed ``(position, classifier score, size)`` (with
     ``redetect_lookalike_check``, the best one that was not a look-alike beside the target), or
-    None. Changes no tracker state but the random generator's (and the look-alike check's list of
+    None. ``step``: the ring tiles' place in the search (:func:`ring_candidates`). Changes no tracker state but the random generator's (and the look-alike check's list of
     refused look-alikes).
     """
     st = tracker.state
@@ -177,7 +181,7 @@ def redetect(tracker: "Tracker", img: np.ndarray) -> Optional[Found]:
     # classifier confirmation is the stricter redetect_ring_min_score
     chosen = [(c, cfg.redetect_min_score) for c in template_candidates(img, st, cfg.redetect_tiles_per_frame)]
     chosen += [(c, max(cfg.redetect_min_score, cfg.redetect_ring_min_score))
-               for c in ring_candidates(st, cfg.redetect_ring_tiles, cfg.redetect_after)]
+               for c in ring_candidates(st, cfg.redetect_ring_tiles, cfg.redetect_after, step)]
     clf = st.classifier
     confirmed: list[Found] = []
     tsz_crop = tuple(st.target_sz / st.target_scale)

@@ -578,7 +578,7 @@ class Tracker:
         st.disbelieved = st.disbelieved + 1 if (f.score < cfg.state_lost_below and f.flag != "not_found") else 0
         if cfg.redetection and cfg.redetect_on_state and st.disbelieved >= cfg.redetect_after:
             with self.timings.stage("classifier"), torch.no_grad(), torch_threads(cfg.small_op_threads):
-                found = redetect(self, f.img)
+                found = redetect(self, f.img, step=st.disbelieved - cfg.redetect_after)  # its ring walk goes on
             if found is not None:
                 st.disbelieved = 0
                 c_score = jump_to(self, found)
