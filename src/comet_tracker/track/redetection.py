@@ -147,8 +147,8 @@ def ring_candidates(st: "SequenceState", count: int, redetect_after: int, step: 
     tiles = tiles[(tiles[:, 0] >= 0.0) & (tiles[:, 0] < W) & (tiles[:, 1] >= 0.0) & (tiles[:, 1] < H)]
     if len(tiles) == 0:
         return []
-    k = st.lost_frames - redetect_after if step is None else step
-    start = (max(0, k) * count) % len(tiles)
+    done = st.lost_frames - redetect_after if step is None else step  # re-detection frames before this one
+    start = (max(0, done) * count) % len(tiles)
     return [tiles[(start + k) % len(tiles)] for k in range(min(count, len(tiles)))]
 
 
