@@ -53,3 +53,22 @@ def test_agreement_setting_is_checked():
     for bad in (1.5, -2.0, float("nan")):
         with pytest.raises(ConfigError, match="redetect_min_agreement"):
             TrackerConfig(redetect_min_agreement=bad)
+
+
+def test_a_reach_limits_the_template_search_to_places_near_the_lost_position():
+    """Two copies of the target, one near the lost position and one far: the whole-frame search
+    offers the far one too; with a reach, only the near one is offered."""
+    from comet_tracker.track.redetection import template_candidates
+
+    target = _texture(1)
+    img = _frame_with([target, target], [(120, 100), (280, 200)])
+    st = _state(grey_patch(img, np.array([120.0, 100.0, 14.0, 14.0])))
+    st.image_wh, st.crop_size, st.target_scale = (320, 240), 40, 1.0
+    st.target_sz = np.array([14.0, 14.0])
+    st.pos = np.array([100.0, 80.0])  # lost 28 px up and left of the near copy's centre (127, 107)
+    everywhere = template_candidates(img, st, 2)
+    assert any(np.hypot(*(c - (127, 107))) < 3 for c in everywhere)
+    assert any(np.hypot(*(c - (287, 207))) < 3 for c in everywhere)
+    near = template_candidates(img, st, 2, reach=60.0)
+    assert near and all(np.hypot(*(c - st.pos)) <= 60.0 + 1.0 for c in near)
+    assert any(np.hypot(*(c - (127, 107))) < 3 for c in near)

@@ -75,3 +75,15 @@ def test_a_search_started_by_the_state_walks_the_ring_by_its_own_count():
         by_loss = [tuple(c) for c in ring_candidates(st, 2, redetect_after=5)]
         st.lost_frames = 0
         assert [tuple(c) for c in ring_candidates(st, 2, redetect_after=5, step=k)] == by_loss
+
+
+def test_a_reach_keeps_the_ring_walk_near_the_lost_position():
+    """redetect_on_state_reach: the state's search walks only the tiles within the reach."""
+    st = _state((320, 240), lost=5)
+    near = [tuple(c) for k in range(8) for c in ring_candidates(st, 2, redetect_after=5, step=k, reach=150.0)]
+    ring1 = {(320 + 100 * i, 240 + 100 * j) for i, j in ring_offsets(1)}
+    assert set(near) == ring1  # the eight neighbours (the corners are 141 px away), then again
+    assert near[:8] == near[8:]
+    edge = {tuple(c) for k in range(4) for c in ring_candidates(st, 2, redetect_after=5, step=k, reach=100.0)}
+    assert edge == {(320, 140), (420, 240), (320, 340), (220, 240)}  # 100 px: the edge neighbours only
+    assert ring_candidates(st, 2, redetect_after=5, reach=50.0) == []  # no tile that near

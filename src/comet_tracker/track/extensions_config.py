@@ -132,6 +132,16 @@ class ExtensionsConfig:
             ``redetect_after`` frames running (the tracker has slid onto a look-alike or an
             occluder): the whole frame is searched away from the current position and the tracker
             jumps to a confirmed candidate, as after a loss.
+        redetect_on_state_margin: with ``redetect_on_state``, the jump is taken only when the
+            candidate's classifier score beats the current position's by at least this much (a
+            negative value: never compared, the candidate's own confirmation alone). The state model
+            also disbelieves a true target that is hard to see (a few-pixel car in dense traffic);
+            the tracker is then still on it, scoring higher than the look-alike a whole-frame search
+            finds, and must not leave it for that look-alike.
+        redetect_on_state_reach: with ``redetect_on_state``, search only this far from the current
+            position, in search-region sides (0: the whole frame, as after a loss). The state's
+            search starts a few frames after the tracker slid off the target, which is then still
+            near; a whole-frame search there mostly finds look-alikes.
         weak_peak_ratio: a frame whose classifier peak clears ``target_not_found_threshold`` but is
             below this share of the target's typical peak (the running mean over frames flagged
             normal, newest weight ``typical_score_rate``) is flagged ``weak_peak_flag`` (0: off,
@@ -202,6 +212,8 @@ class ExtensionsConfig:
     state_gates_learning: bool = False
     state_learn_above: float = 0.0
     redetect_on_state: bool = False
+    redetect_on_state_margin: float = -1.0
+    redetect_on_state_reach: float = 0.0
     weak_peak_ratio: float = 0.0
     weak_peak_flag: Literal["not_found", "uncertain"] = "not_found"
     typical_score_rate: float = 0.1
@@ -232,6 +244,11 @@ class ExtensionsConfig:
             v = float(getattr(self, name))
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise ConfigError(f"{name}: expected a value in [0, 1], got {getattr(self, name)!r}")
+        if not (math.isfinite(float(self.redetect_on_state_margin)) and -1.0 <= self.redetect_on_state_margin <= 1.0):
+            raise ConfigError(f"redetect_on_state_margin: expected a value in [-1, 1], got {self.redetect_on_state_margin!r}")
+        if not (math.isfinite(float(self.redetect_on_state_reach)) and self.redetect_on_state_reach >= 0):
+            raise ConfigError(f"redetect_on_state_reach: expected 0 (the whole frame) or a positive number of search-region sides, "
+                              f"got {self.redetect_on_state_reach!r}")
         if self.state_model not in ("classifier", "calibrated"):
             raise ConfigError(f"state_model: expected 'classifier' or 'calibrated', got {self.state_model!r}")
         if self.state_model == "calibrated":

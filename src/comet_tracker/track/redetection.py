@@ -67,10 +67,11 @@ def grey_patch(img: np.ndarray, box: np.ndarray) -> Optional[np.ndarray]:
     return cv2.cvtColor(np.ascontiguousarray(img[y0:y1, x0:x1]), cv2.COLOR_RGB2GRAY)
 
 
-def template_candidates(img: np.ndarray, st: "SequenceState", tiles: int) -> list[np.ndarray]:
+def template_candidates(img: np.ndarray, st: "SequenceState", tiles: int, reach: Optional[float] = None) -> list[np.ndarray]:
     """The coarse search: up to ``tiles`` places ``(x, y)`` (image px) where the target's templates
     match ``img`` best, at least a quarter of the search side apart and away from the lost position
-    (which the normal pass searches every frame). Needs ``st.redetect_template``."""
+    (which the normal pass searches every frame); with ``reach`` (px), only places within that
+    distance of it. Needs ``st.redetect_template``."""
     W, H = st.image_wh
     side = float(st.crop_size * st.target_scale)
     cur = tuple(max(3, int(round(v))) for v in st.target_sz)
@@ -97,6 +98,9 @@ def template_candidates(img: np.ndarray, st: "SequenceState", tiles: int) -> lis
         lx, ly = (st.pos[0] - w / 2.0) * sc, (st.pos[1] - h / 2.0) * sc
         r = side / 4.0 * sc  # the lost position is searched by the normal pass every frame
         response[max(0, int(ly - r)):max(0, int(ly + r) + 1), max(0, int(lx - r)):max(0, int(lx + r) + 1)] = -1.0
+        if reach is not None:  # a response pixel is the template's top-left corner at working scale
+            yy, xx = np.ogrid[:response.shape[0], :response.shape[1]]
+            response[(xx - lx) ** 2 + (yy - ly) ** 2 > (reach * sc) ** 2] = -1.0
         for _ in range(tiles):
             py, px = divmod(int(np.argmax(response)), response.shape[1])
             if response[py, px] <= 0.0:
@@ -130,14 +134,16 @@ def _ring_offset_array(rings: int) -> np.ndarray:
     return a
 
 
-def ring_candidates(st: "SequenceState", count: int, redetect_after: int, step: Optional[int] = None) -> list[np.ndarray]:
+def ring_candidates(st: "SequenceState", count: int, redetect_after: int, step: Optional[int] = None,
+                    reach: Optional[float] = None) -> list[np.ndarray]:
     """The ``count`` tile centres (image px) of this lost frame: the ring tiles around the lost position
     (one search-region side apart), taken in :func:`ring_offsets` order from where the previous lost
     frame stopped and around again once the frame is covered. Tiles whose centre is off the frame are
     skipped. ``step`` is how many re-detection frames came before this one in the current search
     (``None``: ``lost_frames - redetect_after``, the classifier's loss count; a search started by the
     calibrated state, ``redetect_on_state``, counts its own frames, since the classifier's count stays
-    0 while it finds something)."""
+    0 while it finds something). With ``reach`` (px), only the tiles whose centre is within that
+    distance of the lost position are walked."""
     if count <= 0:
         return []
     W, H = st.image_wh
@@ -145,6 +151,8 @@ def ring_candidates(st: "SequenceState", count: int, redetect_after: int, step: 
     rings = max(1, int(math.ceil(max(W, H) / side)))
     tiles = st.pos + side * _ring_offset_array(rings)
     tiles = tiles[(tiles[:, 0] >= 0.0) & (tiles[:, 0] < W) & (tiles[:, 1] >= 0.0) & (tiles[:, 1] < H)]
+    if reach is not None:
+        tiles = tiles[np.hypot(*(tiles - st.pos).T) <= reach]
     if len(tiles) == 0:
         return []
     done = st.lost_frames - redetect_after if step is None else step  # re-detection frames before this one
@@ -161,7 +169,7 @@ def template_agreement(img: np.ndarray, st: "SequenceState", pos: np.ndarray, si
     return max((v for v in scores if v is not None), default=-1.0)
 
 
-def redetect(tracker: "Tracker", img: np.ndarray, step: Optional[int] = None) -> Optional[Found]:
+def redetect(tracker: "Tracker", img: np.ndarray, step: Optional[int] = None, reach: Optional[float] = None) -> Optional[Found]:
     """Coarse-to-fine search of the whole frame ``img`` for ``tracker``'s lost target (module docstring).
 
     Each candidate (template peak or ring tile) gets a search crop through the tracker's backbone and
@@ -169,7 +177,8 @@ def redetect(tracker: "Tracker", img: np.ndarray, step: Optional[int] = None) ->
     (the target may have changed size while hidden), whose fitted box must have a predicted IoU of at
     least ``redetect_min_iou``. Returns the best confirmed ``(position, classifier score, size)`` (with
     ``redetect_lookalike_check``, the best one that was not a look-alike beside the target), or
-    None. ``step``: the ring tiles' place in the search (:func:`ring_candidates`). Changes no tracker state but the random generator's (and the look-alike check's list of
+    None. ``step``: the ring tiles' place in the search (:func:`ring_candidates`); ``reach`` (px): search
+    only that far from the current position (both candidate kinds). Changes no tracker state but the random generator's (and the look-alike check's list of
     refused look-alikes).
     """
     st = tracker.state
@@ -179,9 +188,9 @@ def redetect(tracker: "Tracker", img: np.ndarray, step: Optional[int] = None) ->
     side = float(st.crop_size * st.target_scale)
     # (centre, the classifier score it needs): a ring tile has no template evidence, so its
     # classifier confirmation is the stricter redetect_ring_min_score
-    chosen = [(c, cfg.redetect_min_score) for c in template_candidates(img, st, cfg.redetect_tiles_per_frame)]
+    chosen = [(c, cfg.redetect_min_score) for c in template_candidates(img, st, cfg.redetect_tiles_per_frame, reach)]
     chosen += [(c, max(cfg.redetect_min_score, cfg.redetect_ring_min_score))
-               for c in ring_candidates(st, cfg.redetect_ring_tiles, cfg.redetect_after, step)]
+               for c in ring_candidates(st, cfg.redetect_ring_tiles, cfg.redetect_after, step, reach)]
     clf = st.classifier
     confirmed: list[Found] = []
     tsz_crop = tuple(st.target_sz / st.target_scale)

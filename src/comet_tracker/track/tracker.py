@@ -578,7 +578,10 @@ class Tracker:
         st.disbelieved = st.disbelieved + 1 if (f.score < cfg.state_lost_below and f.flag != "not_found") else 0
         if cfg.redetection and cfg.redetect_on_state and st.disbelieved >= cfg.redetect_after:
             with self.timings.stage("classifier"), torch.no_grad(), torch_threads(cfg.small_op_threads):
-                found = redetect(self, f.img, step=st.disbelieved - cfg.redetect_after)  # its ring walk goes on
+                reach = cfg.redetect_on_state_reach * st.crop_size * st.target_scale if cfg.redetect_on_state_reach > 0 else None
+                found = redetect(self, f.img, step=st.disbelieved - cfg.redetect_after, reach=reach)  # its ring walk goes on
+            if found is not None and cfg.redetect_on_state_margin >= 0 and found[1] < st.last_score + cfg.redetect_on_state_margin:
+                found = None  # the tracker's own place scores higher: a hard-to-see target, not a lost one
             if found is not None:
                 st.disbelieved = 0
                 c_score = jump_to(self, found)
