@@ -87,3 +87,28 @@ def test_a_reach_keeps_the_ring_walk_near_the_lost_position():
     edge = {tuple(c) for k in range(4) for c in ring_candidates(st, 2, redetect_after=5, step=k, reach=100.0)}
     assert edge == {(320, 140), (420, 240), (320, 340), (220, 240)}  # 100 px: the edge neighbours only
     assert ring_candidates(st, 2, redetect_after=5, reach=50.0) == []  # no tile that near
+
+
+def test_the_search_thins_out_after_the_backoff_and_counts_its_own_frames():
+    from comet_tracker.track.redetection import search_step
+
+    assert search_step(-1, 0, 8) is None  # before redetect_after: no search
+    assert [search_step(k, 0, 8) for k in range(50)] == list(range(50))  # off: every lost frame, as before
+    steps = [search_step(k, 4, 8) for k in range(40)]
+    due = [k for k, s in enumerate(steps) if s is not None]
+    # every frame for 4, every 2nd for 4, every 4th for 4, then every 8th for good
+    assert due == [0, 1, 2, 3, 4, 6, 8, 12, 20, 28, 36]
+    assert [steps[k] for k in due] == list(range(len(due)))  # the ring walk moves one batch per search
+    assert all(search_step(k, 5, 1) == k for k in range(30))  # an interval of 1 never thins out
+    # after a long loss the share of searching frames approaches 1 / max_interval
+    frames = 10_000
+    searched = sum(search_step(k, 30, 8) is not None for k in range(frames))
+    assert frames / 8 <= searched <= frames / 8 + 30 * (1 + 1 / 2 + 1 / 4)
+
+
+def test_backoff_settings_are_checked():
+    assert TrackerConfig().redetect_backoff_after == 0  # off: every lost frame searches
+    with pytest.raises(ConfigError, match="redetect_backoff_after"):
+        TrackerConfig(redetect_backoff_after=-1)
+    with pytest.raises(ConfigError, match="redetect_max_interval"):
+        TrackerConfig(redetect_max_interval=0)

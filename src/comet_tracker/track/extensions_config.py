@@ -127,6 +127,13 @@ class ExtensionsConfig:
         state_regain_above: with the calibrated state, hysteresis on ``lost``: after a ``"lost"`` frame,
             frames stay ``"lost"`` until the probability reaches this value (0, or up to
             ``state_lost_below``: off); ``score`` stays the frame's own probability.
+        redetect_backoff_after: a search that has run this many frames without finding the target
+            thins out (:func:`comet_tracker.track.redetection.search_step`): every 2nd frame for as
+            many frames, then every 4th, up to every ``redetect_max_interval``-th (0: every lost
+            frame searches, however long the target has been gone). Each searching frame costs
+            ``redetect_tiles_per_frame + redetect_ring_tiles`` extra backbone passes, so a target
+            that has left for good would otherwise cost several times a tracked frame on every frame.
+        redetect_max_interval: the longest gap, in frames, between searches once they have thinned out.
         redetect_on_state: with ``redetection`` and the calibrated state, re-detection also runs
             when the classifier keeps finding something that the state model has called lost for
             ``redetect_after`` frames running (the tracker has slid onto a look-alike or an
@@ -211,6 +218,8 @@ class ExtensionsConfig:
     state_regain_above: float = 0.0
     state_gates_learning: bool = False
     state_learn_above: float = 0.0
+    redetect_backoff_after: int = 0
+    redetect_max_interval: int = 8
     redetect_on_state: bool = False
     redetect_on_state_margin: float = -1.0
     redetect_on_state_reach: float = 0.0
@@ -234,6 +243,8 @@ class ExtensionsConfig:
         _count("out_of_view_patience", self.out_of_view_patience)
         _count("redetect_tiles_per_frame", self.redetect_tiles_per_frame, minimum=1)
         _count("redetect_ring_tiles", self.redetect_ring_tiles, minimum=0)
+        _count("redetect_backoff_after", self.redetect_backoff_after, minimum=0)
+        _count("redetect_max_interval", self.redetect_max_interval, minimum=1)
         if not (math.isfinite(float(self.redetect_lookalike_radius)) and self.redetect_lookalike_radius > 0):
             raise ConfigError(f"redetect_lookalike_radius: expected a positive number, got {self.redetect_lookalike_radius!r}")
         if not (math.isfinite(float(self.redetect_min_agreement)) and -1.0 <= self.redetect_min_agreement <= 1.0):

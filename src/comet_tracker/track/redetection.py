@@ -48,7 +48,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from .tracker import Tracker
 
 __all__ = ["RECENT_TEMPLATE_EVERY", "COARSE_TEMPLATE_SIDE", "Found", "grey_patch", "template_candidates",
-           "ring_offsets", "ring_candidates", "template_agreement", "redetect", "jump_to"]
+           "ring_offsets", "ring_candidates", "search_step", "template_agreement", "redetect", "jump_to"]
 
 RECENT_TEMPLATE_EVERY = 10  # frames between refreshes of the re-detection's recent template
 COARSE_TEMPLATE_SIDE = 6.0  # px: the re-detection's coarse search runs at the scale that gives the template this short side
@@ -158,6 +158,28 @@ def ring_candidates(st: "SequenceState", count: int, redetect_after: int, step: 
     done = st.lost_frames - redetect_after if step is None else step  # re-detection frames before this one
     start = (max(0, done) * count) % len(tiles)
     return [tiles[(start + k) % len(tiles)] for k in range(min(count, len(tiles)))]
+
+
+def search_step(searched_for: int, backoff_after: int, max_interval: int) -> Optional[int]:
+    """Whether a lost frame re-detects (``redetect_backoff_after``): ``searched_for`` frames have passed
+    since the search began (0 on its first frame). Returns the index of this frame's search among the
+    search's frames (the ring walk's ``step``), or None when the frame skips the search. With
+    ``backoff_after`` 0 every frame searches; otherwise every frame for the first ``backoff_after``,
+    then every 2nd for as many frames, every 4th, and so on up to every ``max_interval``-th: a target
+    that has left for good stops costing the search's backbone passes on every frame, while one that
+    returns soon is searched for as before."""
+    if searched_for < 0:
+        return None
+    if backoff_after <= 0:
+        return searched_for
+    done, start, interval = 0, 0, 1
+    while True:
+        end = start + backoff_after
+        if searched_for < end or interval >= max_interval:
+            offset = searched_for - start
+            return done + offset // interval if offset % interval == 0 else None
+        done += (backoff_after + interval - 1) // interval  # the searches of this phase
+        start, interval = end, min(2 * interval, max_interval)
 
 
 def template_agreement(img: np.ndarray, st: "SequenceState", pos: np.ndarray, size: np.ndarray) -> float:

@@ -79,7 +79,7 @@ from .config import TrackerConfig, round_crop_size
 from .frame_evidence import calibrated_state, frame_evidence
 from .loading import backbone_runner, check_overrides, head_test_stream, load_model
 from .lookalikes import first_sight, update_last_seen
-from .redetection import RECENT_TEMPLATE_EVERY, grey_patch, jump_to, redetect
+from .redetection import RECENT_TEMPLATE_EVERY, grey_patch, jump_to, redetect, search_step
 from .refine import RefineResult, jitter_boxes, refine_boxes
 from .scale_filter import filtered_size, make_scale_filter
 from .scheduling import StageScheduler, UpdateArgs, default_backbone_threads, frame_threads, torch_threads
@@ -548,10 +548,11 @@ class Tracker:
         update_last_seen(st, f.img, confident)  # before re-detection, whose look-alike check maps back
         if flag != "not_found":
             st.virtual_pos = None
-        if (flag == "not_found" and cfg.redetection and st.lost_frames >= cfg.redetect_after
+        step = search_step(st.lost_frames - cfg.redetect_after, cfg.redetect_backoff_after, cfg.redetect_max_interval)
+        if (flag == "not_found" and cfg.redetection and step is not None
                 and not (f.out_of_view and st.lost_frames <= cfg.out_of_view_patience)):
             with self.timings.stage("classifier"), torch.no_grad(), torch_threads(cfg.small_op_threads):
-                found = redetect(self, f.img)
+                found = redetect(self, f.img, step=step)
             if found is not None:
                 f.score = jump_to(self, found)
                 f.box, f.state = output_box(st), "uncertain"
@@ -576,10 +577,11 @@ class Tracker:
         f.score, f.state = calibrated_state(cfg, st.state_features, st.state_lost)
         # the frame's own verdict (not the hysteresis' hold): found, but below state_lost_below
         st.disbelieved = st.disbelieved + 1 if (f.score < cfg.state_lost_below and f.flag != "not_found") else 0
-        if cfg.redetection and cfg.redetect_on_state and st.disbelieved >= cfg.redetect_after:
+        step = search_step(st.disbelieved - cfg.redetect_after, cfg.redetect_backoff_after, cfg.redetect_max_interval)
+        if cfg.redetection and cfg.redetect_on_state and step is not None:
             with self.timings.stage("classifier"), torch.no_grad(), torch_threads(cfg.small_op_threads):
                 reach = cfg.redetect_on_state_reach * st.crop_size * st.target_scale if cfg.redetect_on_state_reach > 0 else None
-                found = redetect(self, f.img, step=st.disbelieved - cfg.redetect_after, reach=reach)  # its ring walk goes on
+                found = redetect(self, f.img, step=step, reach=reach)  # its ring walk goes on
             if found is not None and cfg.redetect_on_state_margin >= 0 and found[1] < st.last_score + cfg.redetect_on_state_margin:
                 found = None  # the tracker's own place scores higher: a hard-to-see target, not a lost one
             if found is not None:
