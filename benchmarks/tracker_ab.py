@@ -12,6 +12,9 @@ as its median -- wall-clock means of separate runs on a shared 2-core VM were se
 Process CPU per frame (all threads) is printed too: it is far less sensitive to other load.
 
 Without ``--real`` a generated 1280x720 small-target clip is used (``comet-tracker bench``'s).
+``--perturb KIND=VALUE`` (repeatable, with ``--real``) times the sequences as ``comet-tracker eval
+--perturb`` makes them, e.g. ``out_of_view=80``: a target that is gone for most of the clip, which
+is where the re-detection's cost (and ``redetect_backoff_after``) shows.
 """
 from __future__ import annotations
 
@@ -39,6 +42,20 @@ def parse_variant(text: str, model: str) -> tuple[str, dict]:
     return str(overrides.pop("model", model)), overrides
 
 
+def _perturbed(root: Path, frames: int, perturb: list[str]) -> list[tuple[list[np.ndarray], np.ndarray]]:
+    """The first ``frames + 1`` frames and the first box of every sequence of the folder dataset
+    ``root``, perturbed as ``comet-tracker eval --perturb`` does."""
+    from comet_tracker.data import load_dataset
+    from comet_tracker.eval.perturb import parse_perturbations, perturb_sequence
+
+    kinds = parse_perturbations(perturb, "--perturb")
+    out = []
+    for seq in load_dataset("folder", str(root)):
+        seq = perturb_sequence(seq, kinds)
+        out.append(([seq.frame(i) for i in range(min(len(seq), frames + 1))], seq.init_box))
+    return out
+
+
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("variants", nargs="+", help="'base' or KEY=VALUE[,KEY=VALUE...]; the first is the reference")
@@ -46,11 +63,16 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--real", type=Path, help="a folder dataset (default: one generated clip)")
     ap.add_argument("--frames", type=int, default=200, help="frames per sequence (after the first)")
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--perturb", action="append", default=[], metavar="KIND=VALUE",
+                    help="perturb the --real sequences as eval --perturb does (repeatable)")
     args = ap.parse_args(argv)
+    if args.perturb and not args.real:
+        ap.error("--perturb needs --real")
     variants = [parse_variant(v, args.model) for v in args.variants]
     with tempfile.TemporaryDirectory() as tmp:
         sources = folder_sources(args.real, args.frames, "--real") if args.real else synthetic_sources(Path(tmp), args.frames)
-        data = [([read_image(p) for p in s.paths], s.init_box) for s in sources]
+        data = ([([read_image(p) for p in s.paths], s.init_box) for s in sources] if not args.perturb
+                else _perturbed(args.real, args.frames, args.perturb))
         loaded = [load_bench_tracker(m, "cpu", Path(tmp), **v) for m, v in variants]
         trackers, note = [t for t, _, _ in loaded], loaded[0][1]
         wall = np.zeros((args.rounds, len(data), len(variants)))
@@ -70,7 +92,8 @@ def main(argv: list[str]) -> int:
         for tr in trackers:
             tr.close()
     n_frames = sum(len(f) - 1 for f, _ in data)
-    print(f"{cpu_model()}; {len(data)} sequence(s), {n_frames} frames each round, {args.rounds} rounds; {note}")
+    label = f" perturbed {', '.join(args.perturb)}," if args.perturb else ""
+    print(f"{cpu_model()}; {len(data)} sequence(s),{label} {n_frames} frames each round, {args.rounds} rounds; {note}")
     ratio = wall / wall[..., :1]
     for i, text in enumerate(args.variants):
         ms = float(wall[..., i].mean())

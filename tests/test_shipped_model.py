@@ -55,6 +55,7 @@ def test_the_fast_preset_is_the_same_head_on_a_smaller_search_crop():
     assert cfg.max_scale_change == 1.05  # the head's card settings apply under the preset's
     assert cfg.scale_filter == "dsst" and cfg.scale_filter_weight == 0.5
     assert cfg.scale_filter_aspect_weight == 0.0  # the aspect filter lost on the selection set for this preset
+    assert not cfg.redetect_on_state  # so did the state-started re-detection
     frames, box = _small_target_clip(4)
     tracker.initialize(frames[0], box)
     assert tracker.crop_size == 128
@@ -94,6 +95,9 @@ def test_shipped_model_carries_its_tracker_settings_and_overrides_win():
     assert by_name.config.out_of_view_veto and not by_path.config.out_of_view_veto
     assert (by_name.config.scale_filter, by_name.config.scale_filter_weight) == ("dsst", 0.5)
     assert by_name.config.scale_filter_aspect_weight == 0.25  # the aspect filter too (last section of the card)
+    # the state-started re-detection, near the current place and only for a higher-scoring candidate
+    assert by_name.config.redetect_on_state and not by_path.config.redetect_on_state
+    assert (by_name.config.redetect_on_state_margin, by_name.config.redetect_on_state_reach) == (0.0, 1.5)
     assert by_path.config.scale_filter == "none"  # the head alone sizes the box, as in the paper
     paper = load_tracker("comet-lite0", max_scale_change=0.0, max_aspect_change=0.0)
     assert (paper.config.max_scale_change, paper.config.max_aspect_change) == (0.0, 0.0)

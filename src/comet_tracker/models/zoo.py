@@ -95,7 +95,7 @@ _R50_BACKBONE_HINT = (
 
 def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, state_file: Optional[str] = None,
                  ring_tiles: int = 0, scale_filter_weight: float = 0.0, aspect_weight: float = 0.0,
-                 refinement_boxes: int = 10) -> ZooEntry:
+                 refinement_boxes: int = 10, state_reach: float = 0.0) -> ZooEntry:
     """A preset of the bundled comet-lite0 head: its tracker settings differ, the file is the same.
 
     Beyond the paper, for drone video (README "Drone video"): camera-motion compensation and
@@ -105,7 +105,10 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
     ``occlusion=20``), the online scale filter blended in with ``scale_filter_weight`` (0: off; chosen
     on those five videos and the six generated clips) with the aspect filter's share ``aspect_weight``
     (``scale_filter_aspect_weight``; chosen on the same two sets), and the calibrated lost state of
-    ``state_file``. For speed (README "Speed"):
+    ``state_file``; with ``state_reach`` > 0, a re-detection also started by that state
+    (``redetect_on_state``), kept within ``state_reach`` search regions of the current position and
+    taken only when its candidate outscores the current place (``redetect_on_state_margin = 0``;
+    neutral on the held-out videos and clips, decided by ``real/``: the card). For speed (README "Speed"):
     a ``crop`` px search crop covering ``crop / 288`` of the paper's search area of 5 target sizes,
     so the target keeps the pixel size the head was trained at and only the context shrinks (the
     backbone sees ``(crop / 288)**2`` of the paper's pixels), ``refinement_steps`` Algorithm-2
@@ -116,6 +119,8 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
     """
     scale = ({"scale_filter": "dsst", "scale_filter_weight": float(scale_filter_weight),
               "scale_filter_aspect_weight": float(aspect_weight)} if scale_filter_weight > 0 else {})
+    on_state = ({"redetect_on_state": True, "redetect_on_state_margin": 0.0,
+                 "redetect_on_state_reach": float(state_reach)} if state_reach > 0 else {})
     return ZooEntry(
         name=name,
         description=description,
@@ -129,7 +134,7 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
             "min_image_sample_size": float(crop) ** 2, "max_image_sample_size": float(crop) ** 2,
             "search_area_scale": 5.0 * crop / 288.0, "box_refinement_iter": int(refinement_steps),
             "num_init_random_boxes": int(refinement_boxes) - 1, "redetect_ring_tiles": int(ring_tiles),
-            **scale,
+            **scale, **on_state,
         },
         state_file=state_file,
     )
@@ -142,7 +147,7 @@ ZOO: dict[str, ZooEntry] = {
             "comet-lite0",
             "COMET (MSAF + BAM + IoU/CLE heads) on EfficientNet-Lite0; the default, laptop-CPU model",
             crop=192, refinement_steps=2, state_file="comet-lite0.state.json", ring_tiles=2, scale_filter_weight=0.5,
-            aspect_weight=0.25, refinement_boxes=6,
+            aspect_weight=0.25, refinement_boxes=6, state_reach=1.5,
         ),
         _comet_lite0(
             "comet-lite0-fast",
