@@ -137,8 +137,9 @@ class ExtensionsConfig:
         redetect_on_state: with ``redetection`` and the calibrated state, re-detection also runs
             when the classifier keeps finding something that the state model has called lost for
             ``redetect_after`` frames running (the tracker has slid onto a look-alike or an
-            occluder): the whole frame is searched away from the current position and the tracker
-            jumps to a confirmed candidate, as after a loss.
+            occluder): the frame is searched away from the current position (the whole of it, or
+            within ``redetect_on_state_reach``) and the tracker jumps to a confirmed candidate, as
+            after a loss (with ``redetect_on_state_margin``, only to one that outscores its place).
         redetect_on_state_margin: with ``redetect_on_state``, the jump is taken only when the
             candidate's classifier score beats the current position's by at least this much (a
             negative value: never compared, the candidate's own confirmation alone). The state model
