@@ -51,8 +51,14 @@ def _perturbed(root: Path, frames: int, perturb: list[str]) -> list[tuple[list[n
     kinds = parse_perturbations(perturb, "--perturb")
     out = []
     for seq in load_dataset("folder", str(root)):
-        seq = perturb_sequence(seq, kinds)
+        try:
+            seq = perturb_sequence(seq, kinds)
+        except ValueError as e:  # e.g. a sequence too short for the occlusion asked for
+            print(f"skipped: {e}", file=sys.stderr)
+            continue
         out.append(([seq.frame(i) for i in range(min(len(seq), frames + 1))], seq.init_box))
+    if not out:
+        raise SystemExit(f"no sequence of {root} can take --perturb {' '.join(perturb)}")
     return out
 
 

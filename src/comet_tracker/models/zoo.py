@@ -108,7 +108,9 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
     ``state_file``; with ``state_reach`` > 0, a re-detection also started by that state
     (``redetect_on_state``), kept within ``state_reach`` search regions of the current position and
     taken only when its candidate outscores the current place (``redetect_on_state_margin = 0``;
-    neutral on the held-out videos and clips, decided by ``real/``: the card). For speed (README "Speed"):
+    neutral on the held-out videos and clips, decided by ``real/``: the card). A re-detection search
+    thins out after 30 frames (``redetect_backoff_after``; the same boxes on the held-out sets, a
+    cost bound for a target that has left for good). For speed (README "Speed"):
     a ``crop`` px search crop covering ``crop / 288`` of the paper's search area of 5 target sizes,
     so the target keeps the pixel size the head was trained at and only the context shrinks (the
     backbone sees ``(crop / 288)**2`` of the paper's pixels), ``refinement_steps`` Algorithm-2
@@ -134,6 +136,7 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
             "min_image_sample_size": float(crop) ** 2, "max_image_sample_size": float(crop) ** 2,
             "search_area_scale": 5.0 * crop / 288.0, "box_refinement_iter": int(refinement_steps),
             "num_init_random_boxes": int(refinement_boxes) - 1, "redetect_ring_tiles": int(ring_tiles),
+            "redetect_backoff_after": 30,
             **scale, **on_state,
         },
         state_file=state_file,
