@@ -248,16 +248,16 @@ class ExtensionsConfig:
         _count("redetect_max_interval", self.redetect_max_interval, minimum=1)
         if not (math.isfinite(float(self.redetect_lookalike_radius)) and self.redetect_lookalike_radius > 0):
             raise ConfigError(f"redetect_lookalike_radius: expected a positive number, got {self.redetect_lookalike_radius!r}")
-        if not (math.isfinite(float(self.redetect_min_agreement)) and -1.0 <= self.redetect_min_agreement <= 1.0):
-            raise ConfigError(f"redetect_min_agreement: expected a value in [-1, 1], got {self.redetect_min_agreement!r}")
+        for name in ("redetect_min_agreement", "redetect_on_state_margin"):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and -1.0 <= v <= 1.0):
+                raise ConfigError(f"{name}: expected a value in [-1, 1], got {getattr(self, name)!r}")
         for name in ("redetect_min_score", "redetect_min_iou", "redetect_ring_min_score", "redetect_lookalike_ratio",
                      "scale_filter_weight", "scale_filter_aspect_weight", "weak_peak_ratio", "state_regain_above",
                      "state_learn_above"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise ConfigError(f"{name}: expected a value in [0, 1], got {getattr(self, name)!r}")
-        if not (math.isfinite(float(self.redetect_on_state_margin)) and -1.0 <= self.redetect_on_state_margin <= 1.0):
-            raise ConfigError(f"redetect_on_state_margin: expected a value in [-1, 1], got {self.redetect_on_state_margin!r}")
         if not (math.isfinite(float(self.redetect_on_state_reach)) and self.redetect_on_state_reach >= 0):
             raise ConfigError(f"redetect_on_state_reach: expected 0 (the whole frame) or a positive number of search-region sides, "
                               f"got {self.redetect_on_state_reach!r}")
