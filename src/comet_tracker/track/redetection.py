@@ -193,7 +193,8 @@ def template_agreement(img: np.ndarray, st: "SequenceState", pos: np.ndarray, si
     return max((v for v in scores if v is not None), default=-1.0)
 
 
-def redetect(tracker: "Tracker", img: np.ndarray, step: Optional[int] = None, reach: Optional[float] = None) -> Optional[Found]:
+def redetect(tracker: "Tracker", img: np.ndarray, step: Optional[int] = None, reach: Optional[float] = None,
+             min_score: Optional[float] = None) -> Optional[Found]:
     """Coarse-to-fine search of the whole frame ``img`` for ``tracker``'s lost target (module docstring).
 
     Each candidate (template peak or ring tile) gets a search crop through the tracker's backbone and
@@ -202,7 +203,9 @@ def redetect(tracker: "Tracker", img: np.ndarray, step: Optional[int] = None, re
     least ``redetect_min_iou``. Returns the best confirmed ``(position, classifier score, size)`` (with
     ``redetect_lookalike_check``, the best one that was not a look-alike beside the target), or
     None. ``step``: the ring tiles' place in the search (:func:`ring_candidates`); ``reach`` (px): search
-    only that far from the current position (both candidate kinds). Changes no tracker state but the random generator's (and the look-alike check's list of
+    only that far from the current position (both candidate kinds); ``min_score``: a classifier score
+    every candidate needs besides the configured ones (checked before the head's refinement, which a
+    refused candidate then does not cost). Changes no tracker state but the random generator's (and the look-alike check's list of
     refused look-alikes).
     """
     st = tracker.state
@@ -212,8 +215,9 @@ def redetect(tracker: "Tracker", img: np.ndarray, step: Optional[int] = None, re
     side = float(st.crop_size * st.target_scale)
     # (centre, the classifier score it needs): a ring tile has no template evidence, so its
     # classifier confirmation is the stricter redetect_ring_min_score
-    chosen = [(c, cfg.redetect_min_score) for c in template_candidates(img, st, cfg.redetect_tiles_per_frame, reach)]
-    chosen += [(c, max(cfg.redetect_min_score, cfg.redetect_ring_min_score))
+    floor = -math.inf if min_score is None else float(min_score)
+    chosen = [(c, max(cfg.redetect_min_score, floor)) for c in template_candidates(img, st, cfg.redetect_tiles_per_frame, reach)]
+    chosen += [(c, max(cfg.redetect_min_score, cfg.redetect_ring_min_score, floor))
                for c in ring_candidates(st, cfg.redetect_ring_tiles, cfg.redetect_after, step, reach)]
     clf = st.classifier
     confirmed: list[Found] = []

@@ -26,7 +26,7 @@ change of the target's shape; :class:`SizeFilter` reads it after the scale, at t
 (``scale_filter_aspect_weight``).
 
 Costs about 1.2 ms of CPU per axis on a frame that detects and updates (2-core AMD EPYC; each pass
-is ``scales`` small warps, the features and one FFT of ``scales x D``;
+is one bilinear remap of ``scales`` small patches, the features and one FFT of ``scales x D``;
 ``benchmarks/scale_filter_cost.py``).
 """
 from __future__ import annotations
@@ -140,15 +140,18 @@ class ScaleFilter:
             roi = image[y0:y1, x0:x1]
             roi = cv2.cvtColor(roi, cv2.COLOR_RGB2GRAY) if roi.ndim == 3 else roi
             roi = roi.astype(np.float32)
-        out = []
-        for ax, ay in zip(fx, fy):
-            sx, sy = side[0] * ax / mw, side[1] * ay / mh  # ROI px per model px
-            m = np.array([[sx, 0.0, pos[0] - x0 - 0.5 * side[0] * ax + 0.5 * sx - 0.5],
-                          [0.0, sy, pos[1] - y0 - 0.5 * side[1] * ay + 0.5 * sy - 0.5]])
-            patch = cv2.warpAffine(roi, m, (mw, mh), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                   borderMode=cv2.BORDER_REPLICATE)
-            out.append(patch)
-        x = _features(np.stack(out)).astype(np.float64)
+        # every patch's sampling grid, stacked, and one bilinear remap for all of them (one warpAffine
+        # per patch cost more in call overhead than in pixels): model px (u, v) of patch k samples the
+        # ROI at (sx_k u + ox_k, sy_k v + oy_k), the pixel-centre convention of a scaled crop
+        sx, sy = side[0] * fx / mw, side[1] * fy / mh  # ROI px per model px
+        ox = pos[0] - x0 - 0.5 * side[0] * fx + 0.5 * sx - 0.5
+        oy = pos[1] - y0 - 0.5 * side[1] * fy + 0.5 * sy - 0.5
+        n = len(fx)
+        map_x = np.broadcast_to((sx[:, None, None] * np.arange(mw) + ox[:, None, None]).astype(np.float32), (n, mh, mw))
+        map_y = np.broadcast_to((sy[:, None, None] * np.arange(mh)[:, None] + oy[:, None, None]).astype(np.float32), (n, mh, mw))
+        patches = cv2.remap(roi, np.ascontiguousarray(map_x).reshape(n * mh, mw), np.ascontiguousarray(map_y).reshape(n * mh, mw),
+                            cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        x = _features(patches.reshape(n, mh, mw)).astype(np.float64)
         return (x - x.mean(axis=0, keepdims=True)) * self._window[:, None]
 
     def initialize(self, image: np.ndarray, pos: np.ndarray, size: np.ndarray) -> None:

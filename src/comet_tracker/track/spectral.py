@@ -20,7 +20,8 @@ __all__ = ["SpectralCorrelator"]
 class _SpectralMatVec(torch.autograd.Function):
     """``S[k, n] = sum_c X[k, n, c] q[k, c]`` for fixed sample spectra ``X (bins, N, C)``.
 
-    The product is a batched matrix-vector product. Its adjoint with respect to ``q`` is computed as
+    The product is computed as ``q^T X^T``, a row vector times the transposed view of ``X``, which BLAS
+    reads in place. Its adjoint with respect to ``q`` is computed as
     a batched *vector-matrix* product on ``X`` as stored (``conj(conj(gS)^T X)``), which avoids the
     conjugate-transposed copy of ``X`` that the generic ``bmm`` backward makes: that copy, 30 MB for
     a full memory, would otherwise dominate every conjugate-gradient iteration. The backward is made
@@ -30,7 +31,9 @@ class _SpectralMatVec(torch.autograd.Function):
     @staticmethod
     def forward(ctx, X: Tensor, q: Tensor) -> Tensor:  # type: ignore[override]
         ctx.save_for_backward(X, q)
-        return torch.bmm(X, q.resolve_conj().unsqueeze(-1).contiguous()).squeeze(-1)
+        # as a row vector times the transposed view, X^T is read in place by one transposed BLAS call;
+        # the column form bmm(X, q[..., None]) runs 4-5x slower on complex operands (torch CPU)
+        return torch.bmm(q.resolve_conj().unsqueeze(1).contiguous(), X.transpose(1, 2)).squeeze(1)
 
     @staticmethod
     def backward(ctx, gS: Tensor):  # type: ignore[override]

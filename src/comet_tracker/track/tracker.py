@@ -581,9 +581,10 @@ class Tracker:
         if cfg.redetection and cfg.redetect_on_state and step is not None:
             with self.timings.stage("classifier"), torch.no_grad(), torch_threads(cfg.small_op_threads):
                 reach = cfg.redetect_on_state_reach * st.crop_size * st.target_scale if cfg.redetect_on_state_reach > 0 else None
-                found = redetect(self, f.img, step=step, reach=reach)  # its ring walk goes on
-            if found is not None and cfg.redetect_on_state_margin >= 0 and found[1] < st.last_score + cfg.redetect_on_state_margin:
-                found = None  # the tracker's own place scores higher: a hard-to-see target, not a lost one
+                # with the margin, a candidate must outscore the tracker's own place: else the target is
+                # hard to see there, not lost
+                floor = st.last_score + cfg.redetect_on_state_margin if cfg.redetect_on_state_margin >= 0 else None
+                found = redetect(self, f.img, step=step, reach=reach, min_score=floor)  # its ring walk goes on
             if found is not None:
                 st.disbelieved = 0
                 c_score = jump_to(self, found)
