@@ -10,7 +10,7 @@ import pytest
 
 from comet_tracker.config import ConfigError
 from comet_tracker.track.config import TrackerConfig
-from comet_tracker.track.scale_filter import BINS, CELL, ScaleFilter, SizeFilter, _features, fused_size
+from comet_tracker.track.scale_filter import BINS, CELL, ScaleFilter, SizeFilter, _features, _orientation_bins, fused_size
 
 CENTRE = np.array([200.0, 200.0])
 
@@ -61,6 +61,18 @@ def test_the_features_are_the_documented_cell_histograms_and_means():
         got = _features(patches.astype(np.float32))
         assert got.shape == (5, (12 // CELL) * (20 // CELL) * (BINS + 1))
         np.testing.assert_allclose(got, _reference_features(patches.astype(np.float32)), atol=1e-5)
+
+
+def test_orientation_bins_are_the_floor_modulo_bins_at_every_angle_and_at_the_ends():
+    rng = np.random.default_rng(0)
+    ends = np.float32([-math.pi, math.pi, 0.0, -0.0, np.nextafter(np.float32(-math.pi), np.float32(0))])
+    steps = np.float32(np.arange(-BINS, BINS + 1) * math.pi / BINS)  # on every bin edge
+    angle = np.concatenate([ends, steps, np.nextafter(steps, np.float32(9)), np.nextafter(steps, np.float32(-9)),
+                            rng.uniform(-math.pi, math.pi, 10000).astype(np.float32)])
+    angle = np.clip(angle, np.float32(-math.pi), np.float32(math.pi))
+    expected = np.floor(angle * np.float32(BINS / math.pi)).astype(np.int64) % BINS
+    np.testing.assert_array_equal(_orientation_bins(angle), expected)
+    assert _orientation_bins(angle).min() >= 0 and _orientation_bins(angle).max() < BINS
 
 
 def _at_offset(x: np.ndarray, offset: int) -> np.ndarray:

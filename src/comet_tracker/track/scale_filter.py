@@ -49,6 +49,7 @@ MODEL_AREA = 576.0  # px of the resampled patch (24 x 24 for a square target)
 CELL = 4  # px of a histogram cell in the model patch
 BINS = 9
 LAMBDA = 1e-2
+_BIN_OF_FLOOR = np.arange(-BINS - 1, BINS + 1) % BINS  # floor(angle * BINS / pi) + BINS + 1 -> its bin
 
 
 @functools.lru_cache(maxsize=16)
@@ -59,6 +60,15 @@ def _cell_offsets(n: int, h: int, w: int) -> np.ndarray:
     offsets = ((np.arange(n)[:, None, None] * (ch * cw) + cell) * BINS).ravel()
     offsets.setflags(write=False)  # cached and shared between calls
     return offsets
+
+
+def _orientation_bins(angle: np.ndarray) -> np.ndarray:
+    """float32 gradient angles in [-pi, pi] -> their unsigned orientation bins, ``floor(angle * BINS / pi)
+    mod BINS`` (opposite gradients share a bin).
+
+    By a table: an integer modulo costs more than the rest of the binning. The floor lies in
+    ``-BINS - 1 .. BINS`` (at -pi the float32 product may round below -BINS)."""
+    return _BIN_OF_FLOOR[np.floor(angle * np.float32(BINS / math.pi)).astype(np.intp) + (BINS + 1)]
 
 
 def _features(patches: np.ndarray) -> np.ndarray:
@@ -80,8 +90,7 @@ def _features(patches: np.ndarray) -> np.ndarray:
     # filter, and so the tracker's boxes, differ between processes on the same input
     mag = np.sqrt(gx * gx + gy * gy)
     angle = torch.atan2(torch.from_numpy(gy), torch.from_numpy(gx)).numpy()  # (-pi, pi]
-    b = np.floor(angle * np.float32(BINS / math.pi)).astype(np.int64)  # -BINS .. BINS
-    b %= BINS  # unsigned orientation: opposite gradients share a bin
+    b = _orientation_bins(angle)
     ch, cw = h // CELL, w // CELL
     hist = np.bincount(_cell_offsets(n, h, w) + b.ravel(), weights=mag.ravel(), minlength=n * ch * cw * BINS)
     hist = hist.reshape(n, ch, cw, BINS).astype(np.float32)  # magnitude-weighted cell histograms
