@@ -19,9 +19,9 @@ from comet_tracker.cli import main
 from comet_tracker.data import load_dataset
 from comet_tracker.eval.metrics import SIZE_ERROR_KEYS, SizeErrors, frame_errors, mean_size_errors, size_errors
 from comet_tracker.eval.peers import create_peer
-from comet_tracker.eval.report import score_tracker
+from comet_tracker.eval.report import metrics_dict, score_tracker
 from comet_tracker.eval.results import TrackOutput, read_boxes
-from comet_tracker.eval.runner import evaluate, resolve_tracker, size_summary_line
+from comet_tracker.eval.runner import auc_spread, evaluate, resolve_tracker, size_summary_line
 
 FRAMES = 8
 RATE_KEYS = ("precision", "norm_precision", "success_rate", "auc")
@@ -351,6 +351,30 @@ def test_repeated_runs_of_a_stochastic_tracker(folder_data, tmp_path):
     np.testing.assert_array_equal(read_boxes(d / "a" / "a_002.txt"), r2)  # ... and each is reproducible
     score = score_tracker(d, seqs)
     assert score.sequences["a"].runs == 2
+
+
+def test_each_run_s_auc_is_that_run_scored_alone_and_their_mean_is_the_auc(folder_data, tmp_path):
+    seqs = load_dataset("folder", folder_data, sequences=["a", "b"])
+    out = tmp_path / "out"
+    evaluate(seqs, functools.partial(StillTracker, noise=6.0), out, tracker_name="noisy", runs=3, progress=None)
+    score = score_tracker(out / "noisy", seqs)
+    alone = []
+    for k in (1, 2, 3):  # each run as a tracker of its own (one result file per sequence)
+        d = tmp_path / f"run{k}" / "noisy"
+        d.mkdir(parents=True)
+        for name in ("a", "b"):
+            (d / f"{name}.txt").write_bytes((out / "noisy" / name / f"{name}_{k:03d}.txt").read_bytes())
+        alone.append(score_tracker(d, seqs).overall.auc)
+    np.testing.assert_allclose(score.run_auc, alone, atol=1e-12)
+    assert len(set(np.round(alone, 6))) > 1  # the noisy runs differ
+    assert np.mean(score.run_auc) == pytest.approx(score.overall.auc, abs=1e-12)
+    m = metrics_dict(score)["overall"]
+    assert m["auc_runs"] == pytest.approx(alone) and m["auc_run_sd"] == pytest.approx(np.std(alone, ddof=1))
+    seq_a = metrics_dict(score)["sequences"]["a"]
+    assert len(seq_a["auc_runs"]) == 3 and np.mean(seq_a["auc_runs"]) == pytest.approx(seq_a["auc"])
+    line = auc_spread(score.run_auc)
+    assert line == f" (runs {min(alone):.3f}-{max(alone):.3f}, sd {np.std(alone, ddof=1):.3f})"
+    assert auc_spread([0.5]) == "" and metrics_dict(score_tracker(tmp_path / "run1" / "noisy", seqs))["overall"]["auc_run_sd"] is None
 
 
 def test_deterministic_tracker_runs_once(folder_data, tmp_path):

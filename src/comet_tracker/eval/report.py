@@ -126,6 +126,7 @@ class SequenceScore:
     seconds: float = 0.0
     lost: Optional[LostStateCounts] = None  # the tracker's "lost" state vs the truth, summed over runs
     init_seconds: list[float] = field(default_factory=list)  # row 0 of each run's time file
+    run_auc: list[float] = field(default_factory=list)  # each run's AUC, in run order
 
     @property
     def init_ms(self) -> Optional[float]:
@@ -167,6 +168,13 @@ class TrackerScore:
     def size(self) -> SizeErrors:
         """Overall box-size errors: the mean over the sequences with a usable frame (OTB)."""
         return mean_size_errors(s.size for s in self.sequences.values())
+
+    @property
+    def run_auc(self) -> list[float]:
+        """Each run's overall AUC (the mean over sequences of that run's AUC), for the runs every sequence
+        has: their mean is the overall AUC, their spread what another set of runs could give."""
+        n = min((len(s.run_auc) for s in self.sequences.values()), default=0)
+        return [float(np.mean([s.run_auc[k] for s in self.sequences.values()])) for k in range(n)]
 
     @cached_property
     def lost(self) -> Optional[LostStateCounts]:
@@ -227,6 +235,7 @@ def _score_sequence(
         seconds=float(timed.sum()),
         lost=lost,
         init_seconds=inits,
+        run_auc=[c.auc for c in curves],
     )
 
 
@@ -296,11 +305,18 @@ def _lost_summary(c: Optional[LostStateCounts]) -> dict[str, Any]:
             "lost_reported_frames": c.reported, "lost_actual_frames": c.actual, "state_frames": c.frames}
 
 
+def run_spread(values: Seq[float]) -> dict[str, Any]:
+    """``auc_runs`` (each run's AUC) and ``auc_run_sd`` (their sample standard deviation; None below two runs)."""
+    vals = [float(v) for v in values]
+    return {"auc_runs": vals, "auc_run_sd": float(np.std(vals, ddof=1)) if len(vals) > 1 else None}
+
+
 def _summary(
     curves: Curves, fps: Optional[float], frames: int, size: SizeErrors, overall: bool = False,
-    lost: Optional[LostStateCounts] = None, init_ms: Optional[float] = None,
+    lost: Optional[LostStateCounts] = None, init_ms: Optional[float] = None, run_auc: Seq[float] = (),
 ) -> dict[str, Any]:
     out: dict[str, Any] = curves.scores()
+    out.update(run_spread(run_auc))
     out["fps"] = None if fps is None else float(fps)
     out["init_ms"] = None if init_ms is None else float(init_ms)
     out["frames"] = int(frames)
@@ -320,9 +336,9 @@ def metrics_dict(score: TrackerScore) -> dict[str, Any]:
         "tracker": score.tracker,
         "dataset": score.dataset,
         "overall": {**_summary(score.overall, score.fps, score.frames, score.size, overall=True, lost=score.lost,
-                               init_ms=score.init_ms), "startup_s": score.startup_s},
+                               init_ms=score.init_ms, run_auc=score.run_auc), "startup_s": score.startup_s},
         "sequences": {
-            n: _summary(s.curves, s.fps, s.frames, s.size, lost=s.lost, init_ms=s.init_ms)
+            n: _summary(s.curves, s.fps, s.frames, s.size, lost=s.lost, init_ms=s.init_ms, run_auc=s.run_auc)
             for n, s in score.sequences.items()
         },
         "runs": runs[-1] if runs else 0,
@@ -336,6 +352,10 @@ def metrics_dict(score: TrackerScore) -> dict[str, Any]:
             "fps": "tracked frames / their tracker seconds (the initialisation frame, row 0 of the time file, "
                    "excluded; image decoding never timed); null without time files",
             "init_ms": "mean time of initialize() on the first frame, over runs (and sequences)",
+            "auc_runs": "each run's AUC in run order (overall: the mean over sequences of that run's AUC, for "
+                        "the runs every sequence has; their mean is auc); auc_run_sd = their sample standard "
+                        "deviation (null below two runs): how far another set of runs, or a change that only "
+                        "moves floating-point rounding, can move auc",
             "startup_s": "median over processes of the one-time start-up (startup.json: building the first "
                          "tracker of a process and its first frames); null without startup.json",
             "size": "on counted frames with a valid GT and a finite prediction with w, h > 0: "

@@ -170,6 +170,14 @@ def resolve_tracker(
 
 
 
+def auc_spread(run_auc: Seq[float]) -> str:
+    """`` (runs 0.552-0.621, sd 0.035)`` after the AUC of a summary line: the lowest and highest run's AUC
+    and their standard deviation; empty below two runs."""
+    if len(run_auc) < 2:
+        return ""
+    return f" (runs {min(run_auc):.3f}-{max(run_auc):.3f}, sd {float(np.std(run_auc, ddof=1)):.3f})"
+
+
 def size_summary_line(name: str, size: SizeErrors) -> str:
     """The box-size line ``eval`` prints after its scores (``metrics`` module docstring, "Box-size errors").
 
@@ -504,7 +512,8 @@ class Experiment:
             extra.append(f"start-up {score.startup_s:.1f} s")
         fps += f" ({', '.join(extra)})" if extra else ""
         print(f"{name} on {self.dataset}: P@20 {o.precision_score:.3f}  NP@0.2 {o.norm_precision_score:.3f}  "
-              f"S@0.5 {o.success_rate:.3f}  AUC {o.auc:.3f}  FPS {fps}  ({len(scored)} sequences) -> {path}")
+              f"S@0.5 {o.success_rate:.3f}  AUC {o.auc:.3f}{auc_spread(score.run_auc)}  FPS {fps}  "
+              f"({len(scored)} sequences) -> {path}")
         print(size_summary_line(name, score.size))
 
     @staticmethod
