@@ -6,7 +6,9 @@ run-to-run randomness). Tracking itself is exercised with the real OpenCV CSRT.
 """
 from __future__ import annotations
 
+import csv
 import functools
+import io
 import json
 import os
 import time
@@ -375,6 +377,12 @@ def test_each_run_s_auc_is_that_run_scored_alone_and_their_mean_is_the_auc(folde
     line = auc_spread(score.run_auc)
     assert line == f" (runs {min(alone):.3f}-{max(alone):.3f}, sd {np.std(alone, ddof=1):.3f})"
     assert auc_spread([0.5]) == "" and metrics_dict(score_tracker(tmp_path / "run1" / "noisy", seqs))["overall"]["auc_run_sd"] is None
+    # report's overall table and overall.csv carry the runs and their spread
+    assert main(["report", "--results", str(out), "--dataset", "folder", "--root", str(folder_data),
+                 "--sequences", "a,b"]) == 0
+    row = next(csv.DictReader(io.StringIO((out / "overall.csv").read_text())))
+    assert row["runs"] == "3" and float(row["auc_run_sd"]) == pytest.approx(np.std(alone, ddof=1), abs=1e-6)
+    assert f"3 (AUC sd {100 * np.std(alone, ddof=1):.1f})" in (out / "report.md").read_text()
 
 
 def test_deterministic_tracker_runs_once(folder_data, tmp_path):

@@ -148,6 +148,7 @@ __all__ = [
     "LostStateCounts",
     "lost_state_counts",
     "lost_counts",
+    "run_spread",
     "on_target_frames",
 ]
 
@@ -658,3 +659,10 @@ def lost_state_counts(states: Sequence[str], pred: np.ndarray, gt: np.ndarray, v
         return LostStateCounts()
     reported = np.array([s == "lost" for s in states[1:n]], dtype=bool)
     return lost_counts(reported, on_target_frames(pred[1:n], gt[1:n], visible[1:n]))
+
+
+def run_spread(values: Sequence[float]) -> dict[str, Any]:
+    """``auc_runs`` (each run's AUC, in run order) and ``auc_run_sd`` (their sample standard deviation;
+    None below two runs), the ``metrics.json`` keys of how much the runs of one evaluation differ."""
+    vals = [float(v) for v in values]
+    return {"auc_runs": vals, "auc_run_sd": float(np.std(vals, ddof=1)) if len(vals) > 1 else None}

@@ -72,6 +72,7 @@ from .metrics import (
     frames_per_second,
     mean_curves,
     mean_size_errors,
+    run_spread,
     size_errors,
 )
 from .breakdowns import PAPER_ATTRIBUTES, attribute_curves, attribute_names, size_curves
@@ -303,12 +304,6 @@ def _lost_summary(c: Optional[LostStateCounts]) -> dict[str, Any]:
     nan_none = lambda v: None if not np.isfinite(v) else float(v)  # noqa: E731
     return {"lost_precision": nan_none(c.precision), "lost_recall": nan_none(c.recall),
             "lost_reported_frames": c.reported, "lost_actual_frames": c.actual, "state_frames": c.frames}
-
-
-def run_spread(values: Seq[float]) -> dict[str, Any]:
-    """``auc_runs`` (each run's AUC) and ``auc_run_sd`` (their sample standard deviation; None below two runs)."""
-    vals = [float(v) for v in values]
-    return {"auc_runs": vals, "auc_run_sd": float(np.std(vals, ddof=1)) if len(vals) > 1 else None}
 
 
 def _summary(

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any, Callable, Sequence as Seq
 
 from ..data.sequence import Sequence
 from .breakdowns import attribute_curves, attribute_names, size_curves
-from .metrics import LOST_IOU, SIZE_BINS, SIZE_ERROR_KEYS, Curves, SizeErrors
+from .metrics import LOST_IOU, SIZE_BINS, SIZE_ERROR_KEYS, Curves, SizeErrors, run_spread
 from .table_format import csv_text, log_factor, markdown_table, percent, score_columns
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -94,16 +94,19 @@ def _overall(scores: Seq[TrackerScore]) -> _Section:
     o_cols = [[s.overall.precision_score for s in scores], [s.overall.norm_precision_score for s in scores],
               [s.overall.success_rate for s in scores], [s.overall.auc for s in scores]]
     rows = []
-    for s, c in zip(scores, score_columns(o_cols)):
+    spreads = [run_spread(s.run_auc) for s in scores]
+    for s, c, sp in zip(scores, score_columns(o_cols), spreads):
         fps = "-" if s.fps is None else f"{s.fps:.1f}"
-        rows.append([s.tracker, *c, fps, str(s.frames)])
-    md = ["## Overall\n", markdown_table(["Tracker", "P@20", "NP@0.2", "S@0.5", "AUC", "FPS", "Frames"], rows)]
+        runs = str(len(sp["auc_runs"])) + ("" if sp["auc_run_sd"] is None else f" (AUC sd {100 * sp['auc_run_sd']:.1f})")
+        rows.append([s.tracker, *c, fps, str(s.frames), runs])
+    md = ["## Overall\n", markdown_table(["Tracker", "P@20", "NP@0.2", "S@0.5", "AUC", "FPS", "Frames", "Runs"], rows)]
     sizes = [s.size for s in scores]
     overall_csv = csv_text(
         ["tracker", "precision", "norm_precision", "success_rate", "auc", "fps", "frames",
-         *SIZE_ERROR_KEYS, *_SIZE_COUNT_KEYS, "size_sequences", "size_skipped_sequences"],
+         *SIZE_ERROR_KEYS, *_SIZE_COUNT_KEYS, "size_sequences", "size_skipped_sequences", "runs", "auc_run_sd"],
         [[s.tracker, *s.overall.scores().values(), s.fps, s.frames, *z.scores().values(),
-          *z.counts().values(), z.items, z.skipped] for s, z in zip(scores, sizes)],
+          *z.counts().values(), z.items, z.skipped, len(sp["auc_runs"]), sp["auc_run_sd"]]
+         for s, z, sp in zip(scores, sizes, spreads)],
     )
     return md, {"overall.csv": overall_csv}
 
