@@ -430,6 +430,38 @@ def test_runs_of_the_comet_family_tracker_use_distinct_seeds(folder_data, tmp_pa
     np.testing.assert_array_equal(read_boxes(tmp_path / "out1" / "cls" / "a.txt"), read_boxes(d / "a" / "a_002.txt"))
 
 
+def test_more_runs_extend_a_folder_and_keep_the_finished_ones(folder_data, tmp_path, capsys):
+    """``--runs`` raised on a folder of the same settings adds the missing runs (run k repeats exactly,
+    its seed is the k-th); a single run's files move to the numbered layout first. Fewer runs are refused."""
+    out = tmp_path / "out"
+    args = ["--sequences", "a", "--set", "use_iou_net=false"]
+    assert _eval(folder_data, out, *args, tracker="comet-lite0") == 0  # one run: a.txt
+    d = out / "comet-lite0"
+    first = (d / "a.txt").read_bytes()
+    assert (d / "a_state.txt").is_file()
+    assert _eval(folder_data, out, *args, "--runs", "2", tracker="comet-lite0") == 0
+    assert not (d / "a.txt").exists() and (d / "a" / "a_001.txt").read_bytes() == first
+    assert (d / "a" / "a_001_state.txt").is_file() and (d / "a" / "a_001_time.txt").is_file()
+    second = (d / "a" / "a_002.txt").read_bytes()
+    stamps = [os.stat(d / "a" / f"a_00{k}.txt").st_mtime_ns for k in (1, 2)]
+    assert _eval(folder_data, out, *args, "--runs", "3", tracker="comet-lite0") == 0
+    assert [os.stat(d / "a" / f"a_00{k}.txt").st_mtime_ns for k in (1, 2)] == stamps  # not run again
+    assert (d / "a" / "a_001.txt").read_bytes() == first and (d / "a" / "a_002.txt").read_bytes() == second
+    settings = json.loads((d / "settings.json").read_text())
+    assert settings["runs"] == 3 and settings["seeds"] == [0, 1, 2]
+    assert len(json.loads((d / "metrics.json").read_text())["overall"]["auc_runs"]) == 3
+    # a fresh 3-run evaluation gives the same files: extending changed nothing
+    fresh = tmp_path / "fresh"
+    assert _eval(folder_data, fresh, *args, "--runs", "3", tracker="comet-lite0") == 0
+    for k in (1, 2, 3):
+        assert (fresh / "comet-lite0" / "a" / f"a_{k:03d}.txt").read_bytes() == (d / "a" / f"a_{k:03d}.txt").read_bytes()
+    capsys.readouterr()
+    assert _eval(folder_data, out, *args, "--runs", "2", tracker="comet-lite0") == 1
+    assert "fewer cannot" in capsys.readouterr().err
+    # other seeds are other runs: a shifted seed does not extend
+    assert _eval(folder_data, out, *args, "--runs", "4", "--set", "seed=5", tracker="comet-lite0") == 1
+
+
 def test_cli_eval_set_overrides_reach_the_tracker_and_are_recorded(folder_data, tmp_path, capsys):
     out = tmp_path / "out"
     assert _eval(folder_data, out, "--sequences", "a", "--set", "use_iou_net=false",

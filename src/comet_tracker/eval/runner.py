@@ -50,7 +50,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping, Optional, Sequence as Seq
+from typing import TYPE_CHECKING, Any, Iterable, Mapping, Optional, Sequence as Seq
 
 import numpy as np
 
@@ -236,6 +236,39 @@ def _comparable(key: str, value: Any) -> Any:
     return value
 
 
+def extends_runs(old: Mapping[str, Any], new: Mapping[str, Any]) -> bool:
+    """Whether ``new`` settings ask for more runs than ``old`` with the same seeds first: run ``k`` repeats
+    exactly (its seed is the ``k``-th), so the finished runs are the new evaluation's first ones."""
+    try:
+        before, after = int(old["runs"]), int(new["runs"])
+    except (KeyError, TypeError, ValueError):
+        return False
+    seeds, more = old.get("seeds"), new.get("seeds")
+    return (after > before >= 1 and isinstance(seeds, list) and isinstance(more, list)
+            and len(seeds) == before and more[:before] == seeds)
+
+
+def extend_runs(folder: Path, names: Iterable[str]) -> list[str]:
+    """Move single-run results (``<seq>.txt``, written for ``runs = 1``) to run 1 of the numbered layout
+    (``<seq>/<seq>_001.txt``) that more runs need; returns the sequences moved.
+
+    The time and state files move first and the boxes last, so an interrupted move leaves a result
+    that the next resume still finds (and moves)."""
+    moved = []
+    for name in names:
+        boxes = folder / f"{name}.txt"
+        if not boxes.is_file():
+            continue
+        (folder / name).mkdir(exist_ok=True)
+        for suffix in ("_time", "_state"):
+            f = folder / f"{name}{suffix}.txt"
+            if f.is_file():
+                os.replace(f, folder / name / f"{name}_001{suffix}.txt")
+        os.replace(boxes, folder / name / f"{name}_001.txt")
+        moved.append(name)
+    return moved
+
+
 def _check_settings(folder: Path, settings: dict[str, Any], old: Optional[dict[str, Any]],
                     sequences: Seq[Sequence], root: Path, name_of: Mapping[str, str]) -> None:
     """Refuse to resume into ``folder`` when its results were made with other settings or other data
@@ -247,12 +280,15 @@ def _check_settings(folder: Path, settings: dict[str, Any], old: Optional[dict[s
     if old is None or not _holds_results(folder, sequences):
         return
     diff = [k for k in _SETTINGS_KEYS if k in old and _comparable(k, old[k]) != _comparable(k, settings[k])]
+    if "runs" in diff and extends_runs(old, settings):
+        diff.remove("runs")  # more runs of the same seeds: the finished ones are kept (extend_runs)
     if diff:
         what = ", ".join(f"{k} {old[k]!r} (now {settings[k]!r})" for k in diff)
         out = name_of.get("output", "output")
         raise ValueError(
             f"{out}: {folder} already holds results made with {what}; "
             f"finished sequences would be reused, so use another {out} or remove that folder"
+            + (" (more runs of the same settings extend a folder; fewer cannot)" if diff == ["runs"] else "")
         )
     check_identity(folder, settings["sequence_digests"], old, root, name_of.get("root", "root"))
 
@@ -463,6 +499,8 @@ class Experiment:
         folder, settings, spec, sequences = plan.folder, plan.settings, plan.spec, plan.sequences
         old = read_settings(folder)
         _check_settings(folder, settings, old, sequences, plan.root, dict(self.labels or {}))
+        if old is not None and old.get("runs") == 1 and extends_runs(old, settings):
+            extend_runs(folder, {*old.get("sequences", []), *(s.name for s in sequences)})
         if old and isinstance(old.get("sequence_digests"), dict):  # keep the digests of earlier subsets
             settings["sequence_digests"] = {**old["sequence_digests"], **settings["sequence_digests"]}
         try:
