@@ -33,3 +33,12 @@ def time_ms(
             torch.cuda.synchronize(device)
         ts.append(time.perf_counter() - t)
     return 1000 * statistics.median(ts), 1000 * min(ts)
+
+
+def thread_cpu_ms(fn: Callable[[], object], calls: int) -> float:
+    """Thread CPU milliseconds per call of ``fn`` over ``calls`` calls (another thread's work, and the
+    machine's other load, are not counted)."""
+    c = time.thread_time()
+    for _ in range(calls):
+        fn()
+    return 1e3 * (time.thread_time() - c) / calls

@@ -14,21 +14,14 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 
 import numpy as np
 import torch
 
+from _common import thread_cpu_ms
 from comet_tracker.data.synthetic import SynthConfig, make_sequence
 from comet_tracker.hardware import cpu_model
 from comet_tracker.track.tracker import load_tracker
-
-
-def _thread_ms(fn, calls: int) -> float:
-    c = time.thread_time()
-    for _ in range(calls):
-        fn()
-    return 1e3 * (time.thread_time() - c) / calls
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -61,9 +54,9 @@ def main(argv: list[str] | None = None) -> int:
         q = torch.randn(X.shape[0], X.shape[2], dtype=X.dtype, generator=gen)
         ms: dict[str, list[float]] = {"train": [], "column": [], "row": []}
         for _ in range(args.rounds):
-            ms["train"].append(_thread_ms(lambda: clf.train(cfg.CG_iter), args.calls))
-            ms["column"].append(_thread_ms(lambda: torch.bmm(X, q.unsqueeze(-1)), args.calls))
-            ms["row"].append(_thread_ms(lambda: torch.bmm(q.unsqueeze(1), X.transpose(1, 2)), args.calls))
+            ms["train"].append(thread_cpu_ms(lambda: clf.train(cfg.CG_iter), args.calls))
+            ms["column"].append(thread_cpu_ms(lambda: torch.bmm(X, q.unsqueeze(-1)), args.calls))
+            ms["row"].append(thread_cpu_ms(lambda: torch.bmm(q.unsqueeze(1), X.transpose(1, 2)), args.calls))
         assert np.isfinite(clf.training_loss())
         print(f"  {fill:6d}   {statistics.median(ms['train']):14.2f}   {statistics.median(ms['column']):19.3f}"
               f"   {statistics.median(ms['row']):16.3f}")

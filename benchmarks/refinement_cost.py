@@ -16,12 +16,12 @@ from __future__ import annotations
 
 import argparse
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from _common import thread_cpu_ms
 from comet_tracker.config import parse_overrides
 from comet_tracker.data.synthetic import SynthConfig, make_sequence
 from comet_tracker.geometry import sample_crop
@@ -35,14 +35,6 @@ from comet_tracker.track.refine import jitter_boxes, refine_boxes
 from comet_tracker.track.tracker import load_tracker
 
 DEFAULT_VARIANTS = ["", "fc_channels=128", "test_pool_size=3", "fc_channels=128,test_pool_size=3"]
-
-
-def cpu_ms_once(fn, calls: int = 50) -> float:
-    """Thread CPU milliseconds per call over ``calls`` calls."""
-    c = time.thread_time()
-    for _ in range(calls):
-        fn()
-    return 1e3 * (time.thread_time() - c) / calls
 
 
 def main() -> None:
@@ -89,7 +81,7 @@ def main() -> None:
     for r in range(args.rounds + 1):
         for text in variants if r % 2 else variants[::-1]:
             ref, stream = calls[text][0], calls[text][1]
-            sample = (cpu_ms_once(ref), cpu_ms_once(stream))
+            sample = (thread_cpu_ms(ref, 50), thread_cpu_ms(stream, 50))
             if r:  # round 0 warms every variant up
                 times[text].append(sample)
     base = min(t[0] for t in times[variants[0]])

@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 
 import numpy as np
 import torch
 
+from _common import thread_cpu_ms
 from comet_tracker.data.synthetic import SynthConfig, make_sequence
 from comet_tracker.hardware import cpu_model
 from comet_tracker.track.config import TrackerConfig
@@ -46,11 +46,11 @@ def main(argv: list[str] | None = None) -> int:
         ms: dict[str, list[float]] = {name: [] for name in variants}
         for _ in range(args.rounds):
             for name, f in filters.items():
-                c = time.thread_time()
-                for _ in range(args.calls):
+                def frame(f: SizeFilter = f) -> None:
                     f.detect(img, pos, size)
                     f.update(img, pos, size)
-                ms[name].append(1e3 * (time.thread_time() - c) / args.calls)
+
+                ms[name].append(thread_cpu_ms(frame, args.calls))
         row = ", ".join(f"{name} {statistics.median(v):.2f}" for name, v in ms.items())
         print(f"  target {size[0]:.0f}x{size[1]:.0f} px: {row}")
     return 0

@@ -170,7 +170,7 @@ class TrackerScore:
         """Overall box-size errors: the mean over the sequences with a usable frame (OTB)."""
         return mean_size_errors(s.size for s in self.sequences.values())
 
-    @property
+    @cached_property
     def run_auc(self) -> list[float]:
         """Each run's overall AUC (the mean over sequences of that run's AUC), for the runs every sequence
         has: their mean is the overall AUC, their spread what another set of runs could give."""

@@ -63,7 +63,7 @@ from .execution import (
     validate_counts, warm_up,
 )
 from .identity import check_identity, read_settings, sequence_digests
-from .metrics import ABSENT_RULES, SizeErrors
+from .metrics import ABSENT_RULES, SizeErrors, run_spread
 from .peers import PEER_TRACKERS, create_peer, peer_model_paths
 from .perturb import KINDS, Perturbation, parse_perturbations, perturb_sequences_or_report, perturbation_label
 from .results import atomic_write_text, find_results
@@ -173,9 +173,10 @@ def resolve_tracker(
 def auc_spread(run_auc: Seq[float]) -> str:
     """`` (runs 0.552-0.621, sd 0.035)`` after the AUC of a summary line: the lowest and highest run's AUC
     and their standard deviation; empty below two runs."""
-    if len(run_auc) < 2:
+    sd = run_spread(run_auc)["auc_run_sd"]
+    if sd is None:
         return ""
-    return f" (runs {min(run_auc):.3f}-{max(run_auc):.3f}, sd {float(np.std(run_auc, ddof=1)):.3f})"
+    return f" (runs {min(run_auc):.3f}-{max(run_auc):.3f}, sd {sd:.3f})"
 
 
 def size_summary_line(name: str, size: SizeErrors) -> str:
