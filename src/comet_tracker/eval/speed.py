@@ -444,6 +444,7 @@ def run_bench(
             "closed_form_box_gradients": bool(cfg.closed_form_box_gradients and getattr(tracker.state, "box_head", None) is not None),
             "overlap_stages": bool(cfg.overlap_stages),
             "small_op_threads": cfg.small_op_threads,
+            "opencv_threads": cfg.opencv_threads,
             "refinement": f"N={cfg.num_refinement_boxes} boxes, n={cfg.box_refinement_iter} iterations, top-K={cfg.iounet_k}",
         }
         tracker.close()

@@ -44,6 +44,9 @@ class RuntimeConfig:
             work when the cores are shared, as OpenMP workers spin-wait for descheduled peers);
             ``None`` keeps torch's setting. The backbone keeps the process's thread count.
             The setting is process-wide while a frame is processed.
+        opencv_threads: OpenCV threads while ``initialize`` / ``track`` run (``None``: OpenCV's setting).
+            The tracker's OpenCV work is on small images, where a second thread buys little wall
+            time for much more CPU (``scheduling.opencv_threads``); process-wide during the call.
         seed: seed of the tracker's random draws (augmentation shifts, dropout, box jitter, filter
             init); ``None`` draws a fresh seed per initialisation.
         debug, visualization: keep per-frame diagnostics (``Tracker.debug_info``); no windows are opened.
@@ -58,6 +61,7 @@ class RuntimeConfig:
     closed_form_box_gradients: bool = True
     overlap_stages: bool = True
     small_op_threads: Optional[int] = 1
+    opencv_threads: Optional[int] = 1
     seed: Optional[int] = 0
 
     # -- diagnostics
@@ -65,7 +69,7 @@ class RuntimeConfig:
     visualization: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("small_op_threads", "backbone_threads", "backbone_max_batch"):
+        for name in ("small_op_threads", "opencv_threads", "backbone_threads", "backbone_max_batch"):
             if getattr(self, name) is not None:
                 _count(name, getattr(self, name), minimum=1)
         for name in ("backbone_runtime", "head_backend"):

@@ -6,7 +6,7 @@ frame the algorithm says, however early it is ready.
 
 * :func:`torch_threads` holds a torch intra-op thread count for a block (``small_op_threads``
   for the tracker's many small ops); :func:`frame_threads` is the count held for a whole
-  ``initialize`` / ``track`` call.
+  ``initialize`` / ``track`` call; :func:`opencv_threads` holds OpenCV's (``opencv_threads``) for it.
 * :func:`default_backbone_threads` / :func:`backbone_threads`: ONNX Runtime threads for the backbone.
 * :class:`StageScheduler`: the two single-thread workers of ``overlap_stages`` (the head's test
   stream; the classifier's memory updates and filter CG, in order) and the queue of classifier
@@ -28,7 +28,7 @@ import torch
 from .config import TrackerConfig
 from .timing import StageTimings
 
-__all__ = ["torch_threads", "frame_threads", "default_backbone_threads", "backbone_threads", "StageScheduler"]
+__all__ = ["torch_threads", "opencv_threads", "frame_threads", "default_backbone_threads", "backbone_threads", "StageScheduler"]
 
 
 @contextmanager
@@ -43,6 +43,31 @@ def torch_threads(n: Optional[int]) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(before)
+
+
+@contextmanager
+def opencv_threads(n: Optional[int]) -> Iterator[None]:
+    """Run a block with ``n`` OpenCV threads (``None``: unchanged), restoring the setting (``opencv_threads``).
+
+    The tracker's OpenCV work on a frame (the camera-motion estimate on a 256 px grey frame, the
+    search crop, the scale filter's patches, re-detection's template search) is on small images:
+    OpenCV's second thread there saved ~0.2 ms of wall time per frame and cost ~0.8 ms more CPU
+    (``benchmarks/tracker_ab.py ... base opencv_threads=2``), with the other core busy with the tracker's own worker.
+    Results do not depend on the thread count."""
+    if n is None:
+        yield
+        return
+    import cv2
+
+    before = cv2.getNumThreads()
+    if n == before:
+        yield
+        return
+    cv2.setNumThreads(n)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
 
 
 def frame_threads(cfg: TrackerConfig, backbone: Any) -> Optional[int]:
