@@ -50,10 +50,11 @@ def opencv_threads(n: Optional[int]) -> Iterator[None]:
     """Run a block with ``n`` OpenCV threads (``None``: unchanged), restoring the setting (``opencv_threads``).
 
     The tracker's OpenCV work on a frame (the camera-motion estimate on a 256 px grey frame, the
-    search crop, the scale filter's patches, re-detection's template search) is on small images:
-    OpenCV's second thread there saved ~0.2 ms of wall time per frame and cost ~0.8 ms more CPU
-    (``benchmarks/tracker_ab.py ... base opencv_threads=2``), with the other core busy with the tracker's own worker.
-    Results do not depend on the thread count."""
+    search crop, the scale filter's patches, re-detection's template search) is on small images, and
+    the other core is busy with the tracker's own worker: a second OpenCV thread cost the camera-motion
+    estimate ~0.8 ms more CPU per frame for ~0.2 ms less wall time, and the whole frame ~14 % more CPU
+    (README "Speed": ``benchmarks/tracker_ab.py ... base opencv_threads=2``). Results do not depend
+    on the thread count."""
     if n is None:
         yield
         return
