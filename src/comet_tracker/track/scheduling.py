@@ -6,7 +6,8 @@ frame the algorithm says, however early it is ready.
 
 * :func:`torch_threads` holds a torch intra-op thread count for a block (``small_op_threads``
   for the tracker's many small ops); :func:`frame_threads` is the count held for a whole
-  ``initialize`` / ``track`` call; :func:`opencv_threads` holds OpenCV's (``opencv_threads``) for it.
+  ``initialize`` / ``track`` call; :func:`opencv_threads` holds OpenCV's (``opencv_threads``), and
+  :func:`call_threads` holds both for such a call.
 * :func:`default_backbone_threads` / :func:`backbone_threads`: ONNX Runtime threads for the backbone.
 * :class:`StageScheduler`: the two single-thread workers of ``overlap_stages`` (the head's test
   stream; the classifier's memory updates and filter CG, in order) and the queue of classifier
@@ -20,7 +21,7 @@ import threading
 import time
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager
 from typing import Any, Callable, Iterator, Optional
 
 import torch
@@ -28,25 +29,29 @@ import torch
 from .config import TrackerConfig
 from .timing import StageTimings
 
-__all__ = ["torch_threads", "opencv_threads", "frame_threads", "default_backbone_threads", "backbone_threads", "StageScheduler"]
+__all__ = ["torch_threads", "opencv_threads", "call_threads", "frame_threads", "default_backbone_threads", "backbone_threads", "StageScheduler"]
 
 
 @contextmanager
-def torch_threads(n: Optional[int]) -> Iterator[None]:
-    """Run a block with ``n`` torch intra-op threads (``None``: unchanged), restoring the setting."""
-    before = torch.get_num_threads()
-    if n is None or n == before:
+def _holding(get: Callable[[], int], set_: Callable[[int], None], n: Optional[int]) -> Iterator[None]:
+    """Run a block with a library's thread count at ``n`` (``None``: unchanged), restoring it afterwards."""
+    before = get() if n is not None else None
+    if before is None or n == before:
         yield
         return
-    torch.set_num_threads(n)
+    set_(n)
     try:
         yield
     finally:
-        torch.set_num_threads(before)
+        set_(before)
 
 
-@contextmanager
-def opencv_threads(n: Optional[int]) -> Iterator[None]:
+def torch_threads(n: Optional[int]) -> AbstractContextManager[None]:
+    """Run a block with ``n`` torch intra-op threads (``None``: unchanged), restoring the setting."""
+    return _holding(torch.get_num_threads, torch.set_num_threads, n)
+
+
+def opencv_threads(n: Optional[int]) -> AbstractContextManager[None]:
     """Run a block with ``n`` OpenCV threads (``None``: unchanged), restoring the setting (``opencv_threads``).
 
     The tracker's OpenCV work on a frame (the camera-motion estimate on a 256 px grey frame, the
@@ -55,20 +60,17 @@ def opencv_threads(n: Optional[int]) -> Iterator[None]:
     estimate ~0.8 ms more CPU per frame for ~0.2 ms less wall time, and the whole frame ~14 % more CPU
     (README "Speed": ``benchmarks/tracker_ab.py ... base opencv_threads=2``). Results do not depend
     on the thread count."""
-    if n is None:
-        yield
-        return
     import cv2
 
-    before = cv2.getNumThreads()
-    if n == before:
+    return _holding(cv2.getNumThreads, cv2.setNumThreads, n)
+
+
+@contextmanager
+def call_threads(cfg: TrackerConfig, backbone: Any) -> Iterator[None]:
+    """The thread counts held for a whole ``initialize`` / ``track`` call: torch's (:func:`frame_threads`)
+    and OpenCV's (``opencv_threads``)."""
+    with torch_threads(frame_threads(cfg, backbone)), opencv_threads(cfg.opencv_threads):
         yield
-        return
-    cv2.setNumThreads(n)
-    try:
-        yield
-    finally:
-        cv2.setNumThreads(before)
 
 
 def frame_threads(cfg: TrackerConfig, backbone: Any) -> Optional[int]:

@@ -82,7 +82,7 @@ from .lookalikes import first_sight, update_last_seen
 from .redetection import RECENT_TEMPLATE_EVERY, grey_patch, jump_to, redetect, search_step
 from .refine import RefineResult, jitter_boxes, refine_boxes
 from .scale_filter import filtered_size, make_scale_filter
-from .scheduling import StageScheduler, UpdateArgs, default_backbone_threads, frame_threads, opencv_threads, torch_threads
+from .scheduling import StageScheduler, UpdateArgs, call_threads, default_backbone_threads, torch_threads
 from .sequence_state import SequenceState, checked_frame, rgb_frame
 from .state_model import StateEvidence, state_probability
 from .target_motion import expected_target, motion_update
@@ -274,8 +274,7 @@ class Tracker:
         Raises ``ValueError`` for a non-finite box, a box without positive width and height, one
         entirely outside the image, or an unusable image.
         """
-        with torch_threads(frame_threads(self.config, self.backbone)), opencv_threads(self.config.opencv_threads), \
-                self.timings.initialization():
+        with call_threads(self.config, self.backbone), self.timings.initialization():
             self._initialize(image, box_xywh)
 
     def _initialize(self, image: np.ndarray, box_xywh: Any) -> None:
@@ -396,8 +395,7 @@ class Tracker:
         """Track the target into ``image`` (same size as the first frame); see the module docstring."""
         if self.state is None:
             raise RuntimeError("track() called before initialize(image, box)")
-        with torch_threads(frame_threads(self.config, self.backbone)), opencv_threads(self.config.opencv_threads), \
-                self.timings.frame():
+        with call_threads(self.config, self.backbone), self.timings.frame():
             return self._track(image)
 
     def _track(self, image: np.ndarray) -> TrackOutput:
