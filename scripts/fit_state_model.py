@@ -31,7 +31,7 @@ from comet_tracker import load_tracker
 from comet_tracker.config import parse_overrides
 from comet_tracker.data import load_dataset
 from comet_tracker.eval.perturb import parse_perturbations, perturb_sequence
-from comet_tracker.eval.state_fit import StateSamples, fit_state_model, run_many, summarize_states
+from comet_tracker.eval.state_fit import StateSamples, fit_state_model, run_many, sample_provenance, summarize_states
 from comet_tracker.track.state_model import STATE_FEATURES, read_state_file
 
 
@@ -73,14 +73,6 @@ def _collect(args: argparse.Namespace, options: dict, overrides: dict) -> tuple[
     return run_many(make, jobs, seeds, progress=lambda line: print(line, file=sys.stderr, flush=True)), variants
 
 
-def _provenance(samples: StateSamples) -> dict:
-    """Sequences, variants and seeds of the fitted frames, read from their sources ("seq|variant|seed=k")."""
-    parts = [src.split("|") for src in samples.sources]
-    return {"sequences": sorted({p[0] for p in parts}),
-            "variants": sorted({p[1] for p in parts if len(p) > 1}),
-            "seeds": sorted({int(p[2].split("=", 1)[1]) for p in parts if len(p) > 2 and p[2].startswith("seed=")})}
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = _parser()
     args = ap.parse_args(argv)
@@ -116,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         "fit": {
             **fitted["fit"],
             "model": args.model, "dataset": args.dataset, "root": args.root.name if args.root else None,
-            "dataset_options": options, **_provenance(samples),
+            "dataset_options": options, **sample_provenance(samples.sources),
             "sample_files": files, "l2": args.l2,
             "overrides": {k: v for k, v in overrides.items() if k != "state_model"},
             "created_utc": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),

@@ -21,7 +21,7 @@ from ..track.state_model import STATE_FEATURES, choose_lost_threshold, choose_re
 from .metrics import lost_counts, on_target_frames
 
 __all__ = ["StateSamples", "collect_state_samples", "fit_state_model", "calibration_error", "lost_precision_recall",
-           "summarize_states", "run_many"]
+           "summarize_states", "run_many", "sample_provenance"]
 
 
 @dataclass
@@ -179,3 +179,12 @@ def run_many(make_tracker: Callable[[int], Any], sequences: Iterable[tuple[Seque
                 progress(f"{seq.name} {label} seed {seed}: {len(part)} frames, "
                          f"{int((~part.on_target).sum())} off the target")
     return out
+
+
+def sample_provenance(sources: Iterable[str]) -> dict[str, list]:
+    """Sequences, variants and seeds of fitted samples, read from their sources ("seq|variant|seed=k"),
+    for the provenance a fitted file records."""
+    parts = [src.split("|") for src in sources]
+    return {"sequences": sorted({p[0] for p in parts}),
+            "variants": sorted({p[1] for p in parts if len(p) > 1}),
+            "seeds": sorted({int(p[2].split("=", 1)[1]) for p in parts if len(p) > 2 and p[2].startswith("seed=")})}

@@ -52,6 +52,9 @@ class ZooEntry:
         state_file: a ``<name>.state.json`` inside ``comet_tracker/weights``: the calibrated lost
             state fitted for the bundled head (:mod:`comet_tracker.track.state_model`), applied after
             ``tracker`` when the bundled head is used.
+        verifier_file: a ``<name>.verifier.json`` inside ``comet_tracker/weights``: the re-detection
+            verifier fitted for the bundled head (:mod:`comet_tracker.track.redetect_verifier`),
+            applied after the state file when the bundled head is used.
     """
 
     name: str
@@ -69,6 +72,7 @@ class ZooEntry:
     training_data: str = ""
     tracker: dict[str, Any] = field(default_factory=dict)
     state_file: Optional[str] = None
+    verifier_file: Optional[str] = None
 
     @property
     def bundled(self) -> bool:

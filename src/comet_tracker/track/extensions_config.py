@@ -115,6 +115,13 @@ class ExtensionsConfig:
             a crop there, outside the target's box then doubled, and a peak of at least
             ``redetect_lookalike_ratio`` of the candidate's score, within ``redetect_lookalike_radius``
             target sizes, marks a look-alike). Costs one backbone pass per candidate about to be taken.
+        redetect_verifier_weights: the re-detection verifier (:mod:`comet_tracker.track.redetect_verifier`):
+            an intercept and one weight per ``REDETECT_FEATURES`` of a logistic model that gives each
+            candidate clearing the floors above a probability of being the target; only a candidate
+            with at least ``redetect_verifier_min`` is taken, the most probable first. ``()``: no
+            verifier (the floors decide, the best classifier score first). The zoo's models bring
+            weights fitted on other videos (``<model>.verifier.json``).
+        redetect_verifier_min: the verifier probability a re-detection candidate needs.
         state_model: where ``TrackOutput.state`` and ``score`` come from. ``"classifier"`` (ATOM):
             the classifier's flag (normal / hard negative -> tracked, uncertain, not found -> lost)
             and its peak response. ``"calibrated"``: ``score`` is the probability that the box is on
@@ -212,6 +219,8 @@ class ExtensionsConfig:
     redetect_lookalike_check: bool = False
     redetect_lookalike_ratio: float = 0.6
     redetect_lookalike_radius: float = 1.5
+    redetect_verifier_weights: tuple[float, ...] = ()
+    redetect_verifier_min: float = 0.5
     state_model: Literal["classifier", "calibrated"] = "classifier"
     state_weights: tuple[float, ...] = ()
     state_lost_below: float = 0.5
@@ -252,7 +261,17 @@ class ExtensionsConfig:
             v = float(getattr(self, name))
             if not (math.isfinite(v) and -1.0 <= v <= 1.0):
                 raise ConfigError(f"{name}: expected a value in [-1, 1], got {getattr(self, name)!r}")
+        verifier = tuple(self.redetect_verifier_weights)
+        if verifier:
+            from .redetect_verifier import REDETECT_FEATURES
+
+            if len(verifier) != len(REDETECT_FEATURES) + 1 or not all(math.isfinite(float(w)) for w in verifier):
+                raise ConfigError(
+                    f"redetect_verifier_weights: expected () (no verifier) or {len(REDETECT_FEATURES) + 1} finite weights "
+                    f"(an intercept, then one per feature: {', '.join(REDETECT_FEATURES)}), got {len(verifier)}"
+                )
         for name in ("redetect_min_score", "redetect_min_iou", "redetect_ring_min_score", "redetect_lookalike_ratio",
+                     "redetect_verifier_min",
                      "scale_filter_weight", "scale_filter_aspect_weight", "weak_peak_ratio", "state_regain_above",
                      "state_learn_above"):
             v = float(getattr(self, name))

@@ -131,15 +131,15 @@ def _config_with(base: TrackerConfig, layers: list[tuple[str, Mapping[str, Any]]
     return cfg
 
 
-def _state_model_layer(entry: Any) -> tuple[str, Mapping[str, Any]]:
-    """The fitted state model shipped for zoo ``entry``'s bundled head, as a config layer."""
+def _bundled_layer(entry: Any, file_name: str, what: str, read: Any) -> tuple[str, Mapping[str, Any]]:
+    """A settings file shipped for zoo ``entry``'s bundled head (its fitted lost state, its
+    re-detection verifier), read by ``read``, as a config layer."""
     from ..models import zoo
-    from .state_model import read_state_file
 
-    state = zoo.bundled_weight_path(entry.state_file)
-    if not state.is_file():
-        raise FileNotFoundError(f"model {entry.name!r}: its state model {state} is missing from the package")
-    return (f"{state.name}", read_state_file(state))
+    path = zoo.bundled_weight_path(file_name)
+    if not path.is_file():
+        raise FileNotFoundError(f"model {entry.name!r}: its {what} {path} is missing from the package")
+    return (f"{path.name}", read(path))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -214,7 +214,13 @@ def load_model(
         layers.append((f"zoo entry {entry.name!r}", entry.tracker))
         # the bundled head's fitted state model (not for another head, nor when ATOM's state is asked for)
         if entry.state_file is not None and head is None and net is not None and canonical_overrides(overrides).get("extensions.state_model") != "classifier":
-            layers.append(_state_model_layer(entry))
+            from .state_model import read_state_file
+
+            layers.append(_bundled_layer(entry, entry.state_file, "state model", read_state_file))
+        if entry.verifier_file is not None and head is None and net is not None:
+            from .redetect_verifier import read_verifier_file
+
+            layers.append(_bundled_layer(entry, entry.verifier_file, "re-detection verifier", read_verifier_file))
     card_tracker = card.get("tracker") or {}
     if not isinstance(card_tracker, Mapping):
         raise ValueError(f"{head_path}: model card 'tracker' must be a table of TrackerConfig fields")

@@ -43,6 +43,7 @@ from ..geometry import CropTransform, sample_crop
 from .box_update import predicted_iou
 from .boxes import clamp_position
 from .lookalikes import was_there_before
+from .redetect_verifier import Candidate, candidate_features, verifier_probability
 from .state_model import patch_correlation
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -213,16 +214,19 @@ def redetect(tracker: "Tracker", img: np.ndarray, step: Optional[int] = None, re
     if st.redetect_template is None:
         return None
     side = float(st.crop_size * st.target_scale)
-    # (centre, the classifier score it needs): a ring tile has no template evidence, so its
+    # (centre, the classifier score it needs, ring tile or not): a ring tile has no template evidence, so its
     # classifier confirmation is the stricter redetect_ring_min_score
     floor = -math.inf if min_score is None else float(min_score)
-    chosen = [(c, max(cfg.redetect_min_score, floor)) for c in template_candidates(img, st, cfg.redetect_tiles_per_frame, reach)]
-    chosen += [(c, max(cfg.redetect_min_score, cfg.redetect_ring_min_score, floor))
+    chosen = [(c, max(cfg.redetect_min_score, floor), False) for c in template_candidates(img, st, cfg.redetect_tiles_per_frame, reach)]
+    chosen += [(c, max(cfg.redetect_min_score, cfg.redetect_ring_min_score, floor), True)
                for c in ring_candidates(st, cfg.redetect_ring_tiles, cfg.redetect_after, step, reach)]
     clf = st.classifier
-    confirmed: list[Found] = []
+    weights = tuple(cfg.redetect_verifier_weights)
+    log = st.candidate_log
+    lost = max(st.lost_frames, st.disbelieved)
+    confirmed: list[Candidate] = []
     tsz_crop = tuple(st.target_sz / st.target_scale)
-    for centre, min_score in chosen:
+    for centre, min_score, ring in chosen:
         T = CropTransform((float(centre[0]), float(centre[1])), side, int(st.crop_size))
         feats = tracker.backbone.features(tracker._to_tensor(sample_crop(img, T)[None]))
         z = clf.project(clf.prepare(feats[cfg.classifier_feature]))
@@ -231,21 +235,32 @@ def redetect(tracker: "Tracker", img: np.ndarray, step: Optional[int] = None, re
             continue
         pos = centre + np.asarray(loc.displacement, dtype=np.float64) * st.target_scale
         size = st.target_sz.copy()
+        iou: Optional[float] = None
         if tracker.head is not None:
             # Algorithm 2 from the candidate (its size may have changed while it was lost); the
             # head must predict a good overlap for the box it ends with
             result, box, _ = tracker._refine_from(tracker._test_features(feats), T, pos, size)
             if box is None or predicted_iou(result.score) < cfg.redetect_min_iou:
                 continue
+            iou = predicted_iou(result.score)
             pos, size = box[:2] + box[2:] / 2.0, np.maximum(box[2:], 1.0)
         if cfg.redetect_min_agreement > 0 and template_agreement(img, st, pos, size) < cfg.redetect_min_agreement:
             continue  # the classifier and the head accept a same-coloured object; its pixels are not the target's
-        confirmed.append((clamp_position(st, pos), float(loc.score), size))
-    confirmed.sort(key=lambda c: -c[1])
-    for found in confirmed:
+        cand = Candidate(clamp_position(st, pos), size, float(loc.score), np.zeros(0), True)
+        if weights or log is not None:
+            cand.features = candidate_features(st, img, pos, size, float(loc.score), float(loc.second_score), iou, ring, lost)
+        if weights:
+            cand.probability = verifier_probability(weights, cand.features)
+        if log is not None:
+            log.append(cand)
+        if weights and cand.probability < cfg.redetect_verifier_min:
+            continue  # the verifier takes it for a look-alike
+        confirmed.append(cand)
+    confirmed.sort(key=lambda c: (-c.probability, -c.score) if weights else (-c.score,))
+    for c in confirmed:
         # the best candidate that was not already a separate object beside the target (lookalikes)
-        if not (cfg.redetect_lookalike_check and was_there_before(tracker, found[0], found[1])):
-            return found
+        if not (cfg.redetect_lookalike_check and was_there_before(tracker, c.position, c.score)):
+            return (c.position, c.score, c.size)
     return None
 
 

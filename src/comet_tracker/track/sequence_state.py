@@ -90,6 +90,7 @@ class SequenceState:
     scale_filter: Optional[SizeFilter] = None  # the online size estimate (scale_filter)
     typical_score: Optional[float] = None  # running mean of the peak score on normal frames (weak_peak_ratio)
     normal_frames: int = 0  # frames flagged normal so far (typical_score_warmup)
+    candidate_log: Optional[list] = None  # re-detection appends each candidate clearing its floors (verifier fitting)
 
     def weak_below(self, ratio: float) -> Optional[float]:
         """``ratio`` times :attr:`typical_score`, the peak below which a frame is weak (None: ``ratio`` 0

@@ -46,6 +46,7 @@ __all__ = [
     "choose_lost_threshold",
     "patch_correlation",
     "outside_share",
+    "read_fitted_file",
     "read_state_file",
 ]
 
@@ -278,21 +279,28 @@ def choose_lost_threshold(p: np.ndarray, on_target: np.ndarray) -> float:
     return best_t
 
 
-def read_state_file(path: str | Path) -> dict[str, Any]:
-    """The ``tracker`` settings of a ``<model>.state.json`` file (weights and thresholds), checked.
+def read_fitted_file(path: str | Path, features: Seq[str], what: str, refit_with: str) -> dict[str, Any]:
+    """The ``tracker`` settings of a fitted-model file (``<model>.state.json``, ``<model>.verifier.json``), checked.
 
     The file records the feature names it was fitted with; a file whose names differ from
-    :data:`STATE_FEATURES` (fitted by another version) is an error rather than a silently wrong state.
+    ``features`` (fitted by another version) is an error naming ``what`` and the script ``refit_with``,
+    rather than a silently wrong model.
     """
     path = Path(path)
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
-        raise ValueError(f"{path}: cannot read the state model: {exc}") from None
-    if not isinstance(doc, Mapping) or list(doc.get("features", [])) != list(STATE_FEATURES):
-        raise ValueError(f"{path}: the state model's features {doc.get('features') if isinstance(doc, Mapping) else None} "
-                         f"are not this version's {list(STATE_FEATURES)}; refit it with scripts/fit_state_model.py")
+        raise ValueError(f"{path}: cannot read the {what}: {exc}") from None
+    if not isinstance(doc, Mapping) or list(doc.get("features", [])) != list(features):
+        raise ValueError(f"{path}: the {what}'s features {doc.get('features') if isinstance(doc, Mapping) else None} "
+                         f"are not this version's {list(features)}; refit it with {refit_with}")
     tracker = doc.get("tracker")
     if not isinstance(tracker, Mapping):
-        raise ValueError(f"{path}: expected a 'tracker' table of state_* settings")
+        raise ValueError(f"{path}: expected a 'tracker' table of the {what}'s settings")
     return dict(tracker)
+
+
+def read_state_file(path: str | Path) -> dict[str, Any]:
+    """The ``tracker`` settings of a ``<model>.state.json`` file (weights and thresholds), checked
+    against :data:`STATE_FEATURES` (:func:`read_fitted_file`)."""
+    return read_fitted_file(path, STATE_FEATURES, "state model", "scripts/fit_state_model.py")
