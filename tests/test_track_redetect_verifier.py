@@ -57,7 +57,7 @@ def test_candidate_features_are_what_their_names_say():
     img = _frame([(_texture(1), (40, 50))])
     template = grey_patch(img, np.array([40.0, 50.0, 14.0, 14.0]))
     st = _state(template, typical_score=0.5, target_sz=np.array([10.0, 10.0]), pos=np.array([20.0, 20.0]))
-    f = candidate_features(st, img, np.array([47.0, 57.0]), np.array([14.0, 14.0]), 0.6, 0.15, 0.7, True, 7)
+    f = candidate_features(st, img, np.array([47.0, 57.0]), np.array([14.0, 14.0]), 0.6, 0.15, 0.7, True)
     v = dict(zip(REDETECT_FEATURES, f))
     assert len(f) == len(REDETECT_FEATURES) and np.isfinite(f).all()
     assert v["score"] == pytest.approx(0.6) and v["score_ratio"] == pytest.approx(1.2)
@@ -65,12 +65,11 @@ def test_candidate_features_are_what_their_names_say():
     assert v["first_agreement"] == pytest.approx(1.0, abs=1e-5)
     assert v["recent_agreement"] == v["first_agreement"]  # no recent look yet: the first one stands in
     assert v["size_change"] == pytest.approx(abs(math.log(196 / 100)))
-    assert v["distance"] == pytest.approx(math.log1p(math.hypot(27, 37) / 10))
-    assert v["ring"] == 1.0 and v["lost_frames"] == pytest.approx(math.log1p(7))
+    assert v["ring"] == 1.0
     # no head and no typical peak yet: neutral values, never NaN
     st.typical_score = None
     g = dict(zip(REDETECT_FEATURES, candidate_features(st, img, np.array([-90.0, -90.0]), np.array([5.0, 5.0]),
-                                                        0.6, 0.0, None, False, 0)))
+                                                        0.6, 0.0, None, False)))
     assert g["score_ratio"] == 1.0 and g["predicted_iou"] == 0.0 and g["first_agreement"] == 0.0 and g["ring"] == 0.0
 
 

@@ -27,7 +27,7 @@ from .state_model import read_fitted_file, state_probability
 if TYPE_CHECKING:  # pragma: no cover
     from .sequence_state import SequenceState
 
-__all__ = ["REDETECT_FEATURES", "SHIFT_MARGIN", "Candidate", "shifted_agreement", "candidate_features",
+__all__ = ["REDETECT_FEATURES", "SHIFT_MARGIN", "Candidate", "grey_patch", "shifted_agreement", "candidate_features",
            "verifier_probability", "read_verifier_file"]
 
 #: The verifier's evidence for one candidate, in this order (each clipped to a fixed range).
@@ -39,10 +39,12 @@ REDETECT_FEATURES = (
     "first_agreement",   # grey NCC of the box with the first frame's target, best within SHIFT_MARGIN
     "recent_agreement",  # the same with the latest confidently tracked look (first_agreement if none)
     "size_change",       # |log(candidate area / the lost box's area)| (clipped to 3)
-    "distance",          # log(1 + distance from the lost position in target sizes), distance clipped to 100
     "ring",              # 1 for a ring tile around the lost position, 0 for a template peak
-    "lost_frames",       # log(1 + frames lost, or disbelieved, so far)
 )
+# Left out on purpose: how long the target has been lost and how far the candidate is from where it
+# was lost. On perturbed benchmarks both say when and where the hidden target comes back (after the
+# occlusion's N frames, wherever it walked meanwhile), so a model fitted there would learn the
+# benchmark's timing instead of the target's look.
 
 SHIFT_MARGIN = 0.25  # the agreement's shift tolerance, as a share of the box on each side
 
@@ -60,10 +62,11 @@ class Candidate:
     probability: Optional[float] = None  # the verifier's, when it has weights
 
 
-def _grey_region(img: np.ndarray, centre: np.ndarray, size: np.ndarray) -> Optional[np.ndarray]:
+def grey_patch(img: np.ndarray, box: np.ndarray) -> Optional[np.ndarray]:
+    """The grey pixels of ``box`` (xywh) inside ``img``, or None when fewer than 3 x 3 remain."""
     H, W = img.shape[:2]
-    x0, y0 = int(math.floor(max(centre[0] - size[0] / 2.0, 0))), int(math.floor(max(centre[1] - size[1] / 2.0, 0)))
-    x1, y1 = int(math.ceil(min(centre[0] + size[0] / 2.0, W))), int(math.ceil(min(centre[1] + size[1] / 2.0, H)))
+    x0, y0 = int(math.floor(max(box[0], 0))), int(math.floor(max(box[1], 0)))
+    x1, y1 = int(math.ceil(min(box[0] + box[2], W))), int(math.ceil(min(box[1] + box[3], H)))
     if x1 - x0 < 3 or y1 - y0 < 3:
         return None
     return cv2.cvtColor(np.ascontiguousarray(img[y0:y1, x0:x1]), cv2.COLOR_RGB2GRAY)
@@ -78,7 +81,8 @@ def shifted_agreement(img: np.ndarray, centre: np.ndarray, size: np.ndarray, tem
     if template is None:
         return None
     size = np.maximum(np.asarray(size, dtype=np.float64), 1.0)
-    region = _grey_region(img, np.asarray(centre, dtype=np.float64), size * (1.0 + 2.0 * SHIFT_MARGIN))
+    grown = size * (1.0 + 2.0 * SHIFT_MARGIN)
+    region = grey_patch(img, np.concatenate([np.asarray(centre, dtype=np.float64) - grown / 2.0, grown]))
     if region is None:
         return None
     th, tw = template.shape[:2]
@@ -96,9 +100,9 @@ def _clip(v: Optional[float], lo: float, hi: float, missing: float) -> float:
 
 
 def candidate_features(st: "SequenceState", img: np.ndarray, position: np.ndarray, size: np.ndarray, score: float,
-                       second_score: float, predicted_iou: Optional[float], ring: bool, lost_frames: int) -> np.ndarray:
+                       second_score: float, predicted_iou: Optional[float], ring: bool) -> np.ndarray:
     """The :data:`REDETECT_FEATURES` of a candidate box (centre ``position``, ``size``, image px) in
-    ``img``, against the tracker's state ``st`` at the loss (its position, size, templates and typical
+    ``img``, against the tracker's state ``st`` at the loss (its size, templates and typical
     classifier peak)."""
     typical = st.typical_score if st.typical_score is not None and st.typical_score > 1e-3 else None
     s = _clip(score, -0.5, 1.5, 0.0)
@@ -106,7 +110,6 @@ def candidate_features(st: "SequenceState", img: np.ndarray, position: np.ndarra
     recent = shifted_agreement(img, position, size, st.recent_template)
     lost_area = max(float(np.prod(st.target_sz)), 1e-6)
     area = max(float(np.prod(np.maximum(size, 1.0))), 1e-6)
-    dist = float(np.hypot(*(np.asarray(position, dtype=np.float64) - st.pos))) / math.sqrt(lost_area)
     return np.array([
         s,
         _clip(s / typical, 0.0, 3.0, 1.0) if typical is not None else 1.0,
@@ -115,9 +118,7 @@ def candidate_features(st: "SequenceState", img: np.ndarray, position: np.ndarra
         _clip(first, -1.0, 1.0, 0.0),
         _clip(recent if recent is not None else first, -1.0, 1.0, 0.0),
         _clip(abs(math.log(area / lost_area)), 0.0, 3.0, 3.0),
-        math.log1p(min(dist, 100.0)),
         1.0 if ring else 0.0,
-        math.log1p(max(0, int(lost_frames))),
     ], dtype=np.float64)
 
 

@@ -43,7 +43,7 @@ from ..geometry import CropTransform, sample_crop
 from .box_update import predicted_iou
 from .boxes import clamp_position
 from .lookalikes import was_there_before
-from .redetect_verifier import Candidate, candidate_features, verifier_probability
+from .redetect_verifier import Candidate, candidate_features, grey_patch, verifier_probability
 from .state_model import patch_correlation
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -58,16 +58,6 @@ COARSE_TEMPLATE_SIDE = 6.0  # px: the re-detection's coarse search runs at the s
 
 #: A confirmed re-detection: ``(position, classifier score, size)`` in image pixels.
 Found = tuple[np.ndarray, float, np.ndarray]
-
-
-def grey_patch(img: np.ndarray, box: np.ndarray) -> Optional[np.ndarray]:
-    """The grey pixels of ``box`` (xywh) inside ``img``, or None when fewer than 3 x 3 remain."""
-    H, W = img.shape[:2]
-    x0, y0 = int(math.floor(max(box[0], 0))), int(math.floor(max(box[1], 0)))
-    x1, y1 = int(math.ceil(min(box[0] + box[2], W))), int(math.ceil(min(box[1] + box[3], H)))
-    if x1 - x0 < 3 or y1 - y0 < 3:
-        return None
-    return cv2.cvtColor(np.ascontiguousarray(img[y0:y1, x0:x1]), cv2.COLOR_RGB2GRAY)
 
 
 def template_candidates(img: np.ndarray, st: "SequenceState", tiles: int, reach: Optional[float] = None) -> list[np.ndarray]:
@@ -223,7 +213,6 @@ def redetect(tracker: "Tracker", img: np.ndarray, step: Optional[int] = None, re
     clf = st.classifier
     weights = tuple(cfg.redetect_verifier_weights)
     log = st.candidate_log
-    lost = max(st.lost_frames, st.disbelieved)
     confirmed: list[Candidate] = []
     tsz_crop = tuple(st.target_sz / st.target_scale)
     for centre, min_score, ring in chosen:
@@ -248,7 +237,7 @@ def redetect(tracker: "Tracker", img: np.ndarray, step: Optional[int] = None, re
             continue  # the classifier and the head accept a same-coloured object; its pixels are not the target's
         cand = Candidate(clamp_position(st, pos), size, float(loc.score), np.zeros(0), True)
         if weights or log is not None:
-            cand.features = candidate_features(st, img, pos, size, float(loc.score), float(loc.second_score), iou, ring, lost)
+            cand.features = candidate_features(st, img, pos, size, float(loc.score), float(loc.second_score), iou, ring)
         if weights:
             cand.probability = verifier_probability(weights, cand.features)
         if log is not None:
