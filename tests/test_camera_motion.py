@@ -300,3 +300,52 @@ def test_out_of_view_motion_model_brings_back_a_target_the_camera_follows():
         assert max(errors[model][:10]) < 5, (model, errors[model][:10])  # followed before it leaves
     assert max(errors["out_of_view"][37:]) < 5, errors["out_of_view"]  # found where it comes back
     assert min(errors["none"][37:]) > 50, errors["none"]  # left behind with the ground
+
+
+def _flat_field_clip():
+    """A target in a small textured patch on a flat field (water, sky, a canvas's plain surround): the
+    view pans it out of the left edge at 20 px/frame, so the camera's motion carries it out of view
+    while the patch still shows, then holds where only the flat field is in view (no corners: every
+    motion estimate fails), and jumps back in one frame. Returns the frames and the target's view centres."""
+    scene = np.full((2 * H, 2 * W, 3), 110, np.uint8)
+    patch = _scene(11)[:200, :200]
+    scene[H - 100:H + 100, W - 100:W + 100] = patch
+    target = np.zeros((14, 14, 3), np.uint8)
+    target[2:12, 2:12] = (250, 40, 40)
+    scene[H - 7:H + 7, W - 7:W + 7] = target
+    pan = [0.0] + [-20.0 * k for k in range(1, 23)] + [-440.0] * 10 + [0.0] * 15
+    frames = [_view(scene, _sim(-W / 2 + dx, -H / 2)) for dx in pan]
+    return frames, np.array([[W / 2 + dx, H / 2] for dx in pan])
+
+
+@pytest.mark.parametrize("needs_motion", [False, True])
+def test_the_out_of_view_veto_ends_when_the_camera_motion_cannot_be_measured(needs_motion):
+    """Over the flat field the motion estimate fails, so the veto's prediction cannot follow the view's
+    jump back. Held through the failed estimates (``out_of_view_veto_needs_motion = False``), the veto
+    keeps the tracker blind for ``out_of_view_patience`` frames although the target is back in view;
+    ending it there makes the loss an ordinary one, and re-detection finds the target on its return."""
+    from comet_tracker.models.backbones import build_backbone
+    from comet_tracker.track.tracker import Tracker, TrackerConfig
+
+    torch.manual_seed(0)
+    frames, centres = _flat_field_clip()
+    est = CameraMotionEstimator()
+    est.reset(frames[24])
+    assert est.estimate(frames[25]) is None  # nothing in view to measure a motion on
+    t = Tracker(build_backbone("efficientnet_lite0"), None, TrackerConfig(
+        use_iou_net=False, camera_motion_compensation=True, out_of_view_veto=True, redetection=True, seed=0,
+        out_of_view_veto_needs_motion=needs_motion))
+    t.initialize(frames[0], [centres[0, 0] - 7, centres[0, 1] - 7, 14, 14])
+    wholly_out = centres[:, 0] + 7 < 0
+    outs = [t.track(f) for f in frames[1:]]
+    for i, out in enumerate(outs, start=1):
+        if wholly_out[i]:
+            assert out.state == "lost", (i, out)  # never anything on the flat field
+    errors = [float(np.hypot(*(o.box[:2] + o.box[2:] / 2 - c))) for o, c in zip(outs, centres[1:])]
+    assert max(errors[:15]) < 5, errors[:15]  # followed before it leaves
+    back = len(frames) - 15 - 1  # index in outs of the first frame back in view
+    if needs_motion:
+        assert min(errors[back:back + 3]) < 5, errors[back:]  # found again on its return
+        assert errors[-1] < 5 and outs[-1].state != "lost"
+    else:
+        assert min(errors[back:]) > 100 and all(o.state == "lost" for o in outs[back:]), errors[back:]

@@ -94,6 +94,12 @@ class ExtensionsConfig:
             search follows the predicted position beyond the edge, and re-detection waits until
             the prediction comes back into view or ``out_of_view_patience`` lost frames have passed
             (in case the motion estimate drifted). ``False`` lets the classifier decide, as ATOM.
+        out_of_view_veto_needs_motion: the veto holds only while the camera's motion is measured.
+            A vetoed frame whose motion estimate fails (too few corners, as over water, sky or a
+            flat field, and no sharp phase-correlation peak) ends it: the prediction can no longer
+            follow the view back, and the target may be in the frame again. From then on the loss
+            is an ordinary one (the classifier where the target left, and re-detection). ``False``:
+            the veto holds through failed estimates, up to ``out_of_view_patience`` lost frames.
         redetection: once the target has been lost for ``redetect_after`` frames, search the rest of
             the frame too (:mod:`comet_tracker.track.redetection`): a normalised cross-correlation
             of the target's templates over the whole downscaled frame proposes
@@ -208,6 +214,7 @@ class ExtensionsConfig:
     cmc_min_inliers: int = 12
     out_of_view_veto: bool = False
     out_of_view_patience: int = 90
+    out_of_view_veto_needs_motion: bool = False
     redetection: bool = False
     redetect_after: int = 5
     redetect_tiles_per_frame: int = 2

@@ -71,9 +71,12 @@ def expected_target(st: "SequenceState", cfg: TrackerConfig, img: np.ndarray) ->
     if st.motion_estimator is not None:
         predicted_centre = compensate_camera_motion(st, img, predicted_centre)
     predicted_box = np.concatenate([predicted_centre - st.target_sz / 2.0, st.target_sz])
+    # a vetoed target can no longer be followed once the camera's motion is unknown: the view may have
+    # come back unseen, so the frame is an ordinary lost one again (out_of_view_veto_needs_motion)
+    lapsed = cfg.out_of_view_veto_needs_motion and st.vetoing and st.camera_motion is None
     out_of_view = (cfg.out_of_view_veto and st.motion_estimator is not None
                    and outside_share(predicted_box, st.image_wh) >= 1.0
-                   and (st.vetoing or st.lost_frames == 0))
+                   and (st.vetoing or st.lost_frames == 0) and not lapsed)
     st.vetoing = out_of_view
     if out_of_view:
         st.virtual_pos = predicted_centre.copy()
