@@ -152,3 +152,53 @@ def test_out_of_view_model_moves_a_target_that_left_the_view_and_nothing_else():
     occluded = _lost_state((300.0, 100.0), (-20.0, 5.0))
     motion_update(occluded, TrackerConfig(lost_motion_model="constant_velocity"), "not_found", occluded.pos.copy())
     np.testing.assert_allclose(occluded.pos, (280.0, 105.0))
+
+
+class _Motion:
+    """The camera-motion estimator's answers for :func:`expected_target`, one per frame (None: failed)."""
+
+    def __init__(self, *shifts):
+        from comet_tracker.track.camera_motion import MotionEstimate
+
+        self._answers = [None if s is None else MotionEstimate(np.array([[1.0, 0.0, s[0]], [0.0, 1.0, s[1]]]), 20, 30)
+                         for s in shifts]
+
+    def estimate(self, image, box):
+        return self._answers.pop(0)
+
+
+def test_the_veto_starts_from_a_target_lost_for_at_most_the_grace_frames():
+    """The camera carries the box wholly out of the left edge; a target lost for one frame (a sliver
+    was left in view) is vetoed with ``out_of_view_veto_grace = 1``, not with 0, and a longer loss
+    never is."""
+    from comet_tracker.track.target_motion import expected_target
+
+    img = np.zeros((360, 640, 3), np.uint8)
+    for lost, grace, vetoed in [(0, 0, True), (1, 0, False), (1, 1, True), (2, 1, False)]:
+        st = _lost_state((15.0, 100.0), (0.0, 0.0))
+        st.lost_frames = lost
+        st.motion_estimator = _Motion((-60.0, 0.0))
+        cfg = TrackerConfig(camera_motion_compensation=True, out_of_view_veto=True, out_of_view_veto_grace=grace)
+        box, out = expected_target(st, cfg, img)
+        np.testing.assert_allclose(box[:2], (15.0 - 60.0 - 10.0, 95.0))  # moved with the camera, beyond the edge
+        assert out is vetoed and st.vetoing is vetoed, (lost, grace)
+
+
+@pytest.mark.parametrize("needs_motion", [False, True])
+def test_a_failed_motion_estimate_ends_the_veto_only_when_the_veto_needs_motion(needs_motion):
+    from comet_tracker.track.target_motion import expected_target
+
+    img = np.zeros((360, 640, 3), np.uint8)
+    st = _lost_state((15.0, 100.0), (0.0, 0.0))
+    st.motion_estimator = _Motion((-60.0, 0.0), None, None)
+    cfg = TrackerConfig(camera_motion_compensation=True, out_of_view_veto=True,
+                        out_of_view_veto_needs_motion=needs_motion)
+    assert expected_target(st, cfg, img)[1]  # carried out by a measured motion: vetoed
+    st.lost_frames = 1
+    box, out = expected_target(st, cfg, img)  # the estimate fails: the prediction stays where it was
+    np.testing.assert_allclose(box[:2], (-55.0, 95.0))
+    assert out is (not needs_motion)
+    st.lost_frames = 2
+    assert expected_target(st, cfg, img)[1] is (not needs_motion)  # once ended, a lost target is not vetoed again
+    with pytest.raises(ConfigError, match="out_of_view_veto_grace"):
+        TrackerConfig(out_of_view_veto_grace=-1)

@@ -105,8 +105,9 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
     Beyond the paper, for drone video (README "Drone video"): camera-motion compensation and
     re-detection, chosen on generated clips that serve for nothing else, and the out-of-view veto
     (chosen on six other generated clips, ``synth --seed 900``), which ends when the camera's motion
-    cannot be measured (``out_of_view_veto_needs_motion``; chosen on the five held-out training videos
-    with ``out_of_view=20``), ``ring_tiles`` re-detection tiles
+    cannot be measured (``out_of_view_veto_needs_motion``) and may start from a target lost for one
+    frame (``out_of_view_veto_grace``; both chosen on the five held-out training videos with
+    ``out_of_view=20``), ``ring_tiles`` re-detection tiles
     around the lost position per lost frame (chosen on the five held-out training videos with
     ``occlusion=20``), the online scale filter blended in with ``scale_filter_weight`` (0: off; chosen
     on those five videos and the six generated clips) with the aspect filter's share ``aspect_weight``
@@ -139,7 +140,7 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
         training_data="see the model card (comet-lite0.json beside the weights)",
         tracker={
             "camera_motion_compensation": True, "redetection": True, "out_of_view_veto": True,
-            "out_of_view_veto_needs_motion": True,
+            "out_of_view_veto_needs_motion": True, "out_of_view_veto_grace": 1,
             "min_image_sample_size": float(crop) ** 2, "max_image_sample_size": float(crop) ** 2,
             "search_area_scale": 5.0 * crop / 288.0, "box_refinement_iter": int(refinement_steps),
             "num_init_random_boxes": int(refinement_boxes) - 1, "redetect_ring_tiles": int(ring_tiles),

@@ -100,6 +100,12 @@ class ExtensionsConfig:
             follow the view back, and the target may be in the frame again. From then on the loss
             is an ordinary one (the classifier where the target left, and re-detection). ``False``:
             the veto holds through failed estimates, up to ``out_of_view_patience`` lost frames.
+        out_of_view_veto_grace: the veto may also start from a target lost for at most this many
+            frames (0: only from a tracked one). A target that slides out of the frame is often lost
+            a frame or two before it is wholly out (only a sliver is left in view); its position is
+            still the one the camera's motion carries out. Longer losses are not vetoed: a lost
+            target's position follows the background, which a camera that follows its target leaves
+            behind.
         redetection: once the target has been lost for ``redetect_after`` frames, search the rest of
             the frame too (:mod:`comet_tracker.track.redetection`): a normalised cross-correlation
             of the target's templates over the whole downscaled frame proposes
@@ -215,6 +221,7 @@ class ExtensionsConfig:
     out_of_view_veto: bool = False
     out_of_view_patience: int = 90
     out_of_view_veto_needs_motion: bool = False
+    out_of_view_veto_grace: int = 0
     redetection: bool = False
     redetect_after: int = 5
     redetect_tiles_per_frame: int = 2
@@ -258,6 +265,7 @@ class ExtensionsConfig:
         _count("cmc_min_inliers", self.cmc_min_inliers, minimum=3)
         _count("redetect_after", self.redetect_after, minimum=1)
         _count("out_of_view_patience", self.out_of_view_patience)
+        _count("out_of_view_veto_grace", self.out_of_view_veto_grace)
         _count("redetect_tiles_per_frame", self.redetect_tiles_per_frame, minimum=1)
         _count("redetect_ring_tiles", self.redetect_ring_tiles, minimum=0)
         _count("redetect_backoff_after", self.redetect_backoff_after, minimum=0)

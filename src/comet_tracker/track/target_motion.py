@@ -76,7 +76,7 @@ def expected_target(st: "SequenceState", cfg: TrackerConfig, img: np.ndarray) ->
     lapsed = cfg.out_of_view_veto_needs_motion and st.vetoing and st.camera_motion is None
     out_of_view = (cfg.out_of_view_veto and st.motion_estimator is not None
                    and outside_share(predicted_box, st.image_wh) >= 1.0
-                   and (st.vetoing or st.lost_frames == 0) and not lapsed)
+                   and (st.vetoing or st.lost_frames <= cfg.out_of_view_veto_grace) and not lapsed)
     st.vetoing = out_of_view
     if out_of_view:
         st.virtual_pos = predicted_centre.copy()
