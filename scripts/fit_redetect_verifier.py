@@ -20,8 +20,6 @@ alone. Fit on videos the reported sets do not contain (never ``../shared/data/re
 from __future__ import annotations
 
 import argparse
-import datetime as dt
-import json
 import sys
 from pathlib import Path
 
@@ -32,7 +30,7 @@ from comet_tracker.config import parse_overrides
 from comet_tracker.data import load_dataset
 from comet_tracker.eval.perturb import parse_perturbations, perturb_sequence
 from comet_tracker.eval.redetect_fit import CandidateSamples, decisions, fit_verifier, probabilities, run_many
-from comet_tracker.eval.state_fit import sample_provenance
+from comet_tracker.eval.state_fit import add_fit_arguments, fit_record, write_fitted
 from comet_tracker.track.redetect_verifier import REDETECT_FEATURES
 
 THRESHOLDS = (0.3, 0.4, 0.5, 0.6, 0.7)  # the --min-p values the leave-one-video-out table lists
@@ -40,14 +38,7 @@ THRESHOLDS = (0.3, 0.4, 0.5, 0.6, 0.7)  # the --min-p values the leave-one-video
 
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--model", default="comet-lite0")
-    ap.add_argument("--dataset", default="folder")
-    ap.add_argument("--root", type=Path, default=None, help="the videos to track (omit to fit --add-samples alone)")
-    ap.add_argument("--sequences", default=None)
-    ap.add_argument("--dataset-option", action="append", default=[], metavar="KEY=VALUE")
-    ap.add_argument("--variant", action="append", default=[], help="eval --perturb items joined by +")
-    ap.add_argument("--seeds", default="0", help="comma-separated tracker seeds")
-    ap.add_argument("--l2", type=float, default=1e-2)
+    add_fit_arguments(ap, "eval --perturb items joined by +")
     ap.add_argument("--min-p", type=float, default=0.5, help="the probability a candidate needs (redetect_verifier_min)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="TrackerConfig overrides")
     ap.add_argument("--out", type=Path, default=None)
@@ -136,17 +127,10 @@ def main(argv: list[str] | None = None) -> int:
             "candidates": len(samples), "on_target": int(samples.on_target.sum()),
             "floors_alone": decisions(samples), "fitted": decisions(samples, fitted, args.min_p),
             "leave_one_video_out": lovo_table,
-            "model": args.model, "dataset": args.dataset, "root": args.root.name if args.root else None,
-            "dataset_options": options, **sample_provenance(samples.sources),
-            "sample_files": files, "l2": args.l2,
-            "overrides": {k: v for k, v in overrides.items() if k != "redetect_verifier_weights"},
-            "created_utc": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+            **fit_record(args, options, samples.sources, files, overrides, "redetect_verifier_weights"),
         },
     }
-    text = json.dumps(doc, indent=2) + "\n"
-    if args.out is not None:
-        args.out.write_text(text, encoding="utf-8")
-    print(text)
+    write_fitted(doc, args.out)
     return 0
 
 

@@ -20,7 +20,6 @@ precision, recall and score calibration on these variants are printed.
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import json
 import sys
 from pathlib import Path
@@ -31,20 +30,13 @@ from comet_tracker import load_tracker
 from comet_tracker.config import parse_overrides
 from comet_tracker.data import load_dataset
 from comet_tracker.eval.perturb import parse_perturbations, perturb_sequence
-from comet_tracker.eval.state_fit import StateSamples, fit_state_model, run_many, sample_provenance, summarize_states
+from comet_tracker.eval.state_fit import StateSamples, add_fit_arguments, fit_record, fit_state_model, run_many, summarize_states, write_fitted
 from comet_tracker.track.state_model import STATE_FEATURES, read_state_file
 
 
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--model", default="comet-lite0")
-    ap.add_argument("--dataset", default="folder")
-    ap.add_argument("--root", type=Path, default=None, help="the videos to track (omit to fit --add-samples alone)")
-    ap.add_argument("--sequences", default=None)
-    ap.add_argument("--dataset-option", action="append", default=[], metavar="KEY=VALUE")
-    ap.add_argument("--variant", action="append", default=[], help="clean, or eval --perturb items joined by +")
-    ap.add_argument("--seeds", default="0", help="comma-separated tracker seeds")
-    ap.add_argument("--l2", type=float, default=1e-2)
+    add_fit_arguments(ap, "clean, or eval --perturb items joined by +")
     ap.add_argument("--tracked-above", type=float, default=0.8)
     ap.add_argument("--no-regain", action="store_true",
                     help="fit no hysteresis on lost (state_regain_above = 0: every frame on its own)")
@@ -107,17 +99,10 @@ def main(argv: list[str] | None = None) -> int:
         "tracker": fitted["tracker"],
         "fit": {
             **fitted["fit"],
-            "model": args.model, "dataset": args.dataset, "root": args.root.name if args.root else None,
-            "dataset_options": options, **sample_provenance(samples.sources),
-            "sample_files": files, "l2": args.l2,
-            "overrides": {k: v for k, v in overrides.items() if k != "state_model"},
-            "created_utc": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+            **fit_record(args, options, samples.sources, files, overrides, "state_model"),
         },
     }
-    text = json.dumps(doc, indent=2) + "\n"
-    if args.out is not None:
-        args.out.write_text(text, encoding="utf-8")
-    print(text)
+    write_fitted(doc, args.out)
     return 0
 
 

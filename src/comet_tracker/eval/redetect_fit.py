@@ -22,6 +22,7 @@ from ..data.sequence import Sequence
 from ..geometry import box_iou
 from ..track.redetect_verifier import REDETECT_FEATURES, verifier_probability
 from ..track.state_model import fit_logistic
+from .state_fit import collect_seeded
 
 __all__ = ["REACQUIRED_IOU", "CandidateSamples", "collect_candidates", "run_many", "fit_verifier", "probabilities",
            "decisions"]
@@ -134,15 +135,8 @@ def collect_candidates(tracker: Any, seq: Sequence, label: str = "") -> Candidat
 def run_many(make_tracker: Callable[[int], Any], sequences: Iterable[tuple[Sequence, str]], seeds: Iterable[int],
              progress: Optional[Callable[[str], None]] = None) -> CandidateSamples:
     """:func:`collect_candidates` of every ``(sequence, label)`` with a tracker built per seed."""
-    out = CandidateSamples()
-    seeds = list(seeds)
-    for seq, label in sequences:
-        for seed in seeds:
-            part = collect_candidates(make_tracker(seed), seq, f"{label}|seed={seed}")
-            out.extend(part)
-            if progress is not None:
-                progress(f"{seq.name} {label} seed {seed}: {len(part)} candidates, {int(part.on_target.sum())} on the target")
-    return out
+    return collect_seeded(collect_candidates, CandidateSamples(), make_tracker, sequences, seeds, progress,
+                          lambda part: f"{len(part)} candidates, {int(part.on_target.sum())} on the target")
 
 
 def fit_verifier(samples: CandidateSamples, l2: float = 1e-2) -> np.ndarray:

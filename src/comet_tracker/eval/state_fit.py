@@ -10,9 +10,11 @@ threshold to those samples; :func:`calibration_error` measures how well a score 
 """
 from __future__ import annotations
 
+import datetime as dt
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Optional
+from typing import Any, Callable, Iterable, Mapping, Optional
 
 import numpy as np
 
@@ -166,19 +168,62 @@ def summarize_states(samples: StateSamples) -> dict[str, Any]:
             **calibration_error(samples.scores, samples.on_target)}
 
 
-def run_many(make_tracker: Callable[[int], Any], sequences: Iterable[tuple[Sequence, str]], seeds: Iterable[int],
-             progress: Optional[Callable[[str], None]] = None) -> StateSamples:
-    """:func:`collect_state_samples` of every ``(sequence, label)`` with a tracker built per seed."""
-    out = StateSamples()
+def collect_seeded(collect: Callable[[Any, Sequence, str], Any], out: Any, make_tracker: Callable[[int], Any],
+                   sequences: Iterable[tuple[Sequence, str]], seeds: Iterable[int],
+                   progress: Optional[Callable[[str], None]], describe: Callable[[Any], str]) -> Any:
+    """``collect(tracker, sequence, source)`` of every ``(sequence, label)`` and seed, each with a tracker
+    built by ``make_tracker(seed)``, appended to ``out`` (source ``"label|seed=k"``); ``progress`` gets a
+    line per part that ``describe`` fills in. The loop the state and verifier fits share."""
     seeds = list(seeds)
     for seq, label in sequences:
         for seed in seeds:
-            part = collect_state_samples(make_tracker(seed), seq, f"{label}|seed={seed}")
+            part = collect(make_tracker(seed), seq, f"{label}|seed={seed}")
             out.extend(part)
             if progress is not None:
-                progress(f"{seq.name} {label} seed {seed}: {len(part)} frames, "
-                         f"{int((~part.on_target).sum())} off the target")
+                progress(f"{seq.name} {label} seed {seed}: {describe(part)}")
     return out
+
+
+def run_many(make_tracker: Callable[[int], Any], sequences: Iterable[tuple[Sequence, str]], seeds: Iterable[int],
+             progress: Optional[Callable[[str], None]] = None) -> StateSamples:
+    """:func:`collect_state_samples` of every ``(sequence, label)`` with a tracker built per seed."""
+    return collect_seeded(collect_state_samples, StateSamples(), make_tracker, sequences, seeds, progress,
+                          lambda part: f"{len(part)} frames, {int((~part.on_target).sum())} off the target")
+
+
+def add_fit_arguments(ap: Any, variant_help: str) -> None:
+    """The command-line options the fitting scripts share (``scripts/fit_state_model.py``,
+    ``scripts/fit_redetect_verifier.py``): the model, the videos and their variants, the seeds and L2."""
+    ap.add_argument("--model", default="comet-lite0")
+    ap.add_argument("--dataset", default="folder")
+    ap.add_argument("--root", type=Path, default=None, help="the videos to track (omit to fit --add-samples alone)")
+    ap.add_argument("--sequences", default=None)
+    ap.add_argument("--dataset-option", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--variant", action="append", default=[], help=variant_help)
+    ap.add_argument("--seeds", default="0", help="comma-separated tracker seeds")
+    ap.add_argument("--l2", type=float, default=1e-2)
+
+
+def fit_record(args: Any, options: Mapping[str, Any], sources: Iterable[str], sample_files: list,
+               overrides: Mapping[str, Any], fitted_setting: str) -> dict[str, Any]:
+    """What a fitted file records of how it was made, beside its fit figures: the model, the data and
+    its options, the samples' sequences, variants and seeds, the extra sample files, the L2 weight,
+    the tracker overrides (less ``fitted_setting``, which the file itself sets) and the time."""
+    return {
+        "model": args.model, "dataset": args.dataset, "root": args.root.name if args.root else None,
+        "dataset_options": dict(options), **sample_provenance(sources),
+        "sample_files": sample_files, "l2": args.l2,
+        "overrides": {k: v for k, v in overrides.items() if k != fitted_setting},
+        "created_utc": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+    }
+
+
+def write_fitted(doc: Mapping[str, Any], out: Optional[Path]) -> None:
+    """``doc`` as indented JSON to ``out`` (when given) and to stdout."""
+    text = json.dumps(doc, indent=2) + "\n"
+    if out is not None:
+        out.write_text(text, encoding="utf-8")
+    print(text)
 
 
 def sample_provenance(sources: Iterable[str]) -> dict[str, list]:

@@ -259,17 +259,11 @@ class ExtensionsConfig:
                               f"got {self.lost_motion_model!r}")
         if not (0.0 < self.velocity_momentum <= 1.0):
             raise ConfigError(f"velocity_momentum: expected a value in (0, 1], got {self.velocity_momentum!r}")
-        _count("max_extrapolation_frames", self.max_extrapolation_frames)
-        _count("cmc_max_side", self.cmc_max_side, minimum=32)
-        _count("cmc_max_corners", self.cmc_max_corners, minimum=4)
-        _count("cmc_min_inliers", self.cmc_min_inliers, minimum=3)
-        _count("redetect_after", self.redetect_after, minimum=1)
-        _count("out_of_view_patience", self.out_of_view_patience)
-        _count("out_of_view_veto_grace", self.out_of_view_veto_grace)
-        _count("redetect_tiles_per_frame", self.redetect_tiles_per_frame, minimum=1)
-        _count("redetect_ring_tiles", self.redetect_ring_tiles, minimum=0)
-        _count("redetect_backoff_after", self.redetect_backoff_after, minimum=0)
-        _count("redetect_max_interval", self.redetect_max_interval, minimum=1)
+        for name, minimum in (("max_extrapolation_frames", 0), ("cmc_max_side", 32), ("cmc_max_corners", 4),
+                              ("cmc_min_inliers", 3), ("redetect_after", 1), ("out_of_view_patience", 0),
+                              ("out_of_view_veto_grace", 0), ("redetect_tiles_per_frame", 1), ("redetect_ring_tiles", 0),
+                              ("redetect_backoff_after", 0), ("redetect_max_interval", 1)):
+            _count(name, getattr(self, name), minimum=minimum)
         if not (math.isfinite(float(self.redetect_lookalike_radius)) and self.redetect_lookalike_radius > 0):
             raise ConfigError(f"redetect_lookalike_radius: expected a positive number, got {self.redetect_lookalike_radius!r}")
         for name in ("redetect_min_agreement", "redetect_on_state_margin"):
