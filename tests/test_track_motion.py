@@ -200,5 +200,14 @@ def test_a_failed_motion_estimate_ends_the_veto_only_when_the_veto_needs_motion(
     assert out is (not needs_motion)
     st.lost_frames = 2
     assert expected_target(st, cfg, img)[1] is (not needs_motion)  # once ended, a lost target is not vetoed again
+    # nor within a grace that would still cover its lost frames
+    st = _lost_state((15.0, 100.0), (0.0, 0.0))
+    st.motion_estimator = _Motion((-60.0, 0.0), None, None)
+    cfg = replace(cfg, out_of_view_veto_grace=5)
+    assert expected_target(st, cfg, img)[1]
+    st.lost_frames = 1
+    assert expected_target(st, cfg, img)[1] is (not needs_motion)
+    st.lost_frames = 2
+    assert expected_target(st, cfg, img)[1] is (not needs_motion)
     with pytest.raises(ConfigError, match="out_of_view_veto_grace"):
         TrackerConfig(out_of_view_veto_grace=-1)

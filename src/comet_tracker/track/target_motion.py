@@ -63,9 +63,11 @@ def expected_target(st: "SequenceState", cfg: TrackerConfig, img: np.ndarray) ->
     frame), and whether the out-of-view veto holds for this frame.
 
     The veto holds when the camera carried the last box wholly out of view: the target cannot be in
-    this frame. Only from a tracked target (or one already vetoed): a lost target's predicted position
-    follows the background, which a camera that follows its target leaves behind. While it holds,
-    the target's position is followed beyond the frame (``virtual_pos``).
+    this frame. Only from a tracked target, one lost for at most ``out_of_view_veto_grace`` frames
+    or one already vetoed: a lost target's predicted position follows the background, which a camera
+    that follows its target leaves behind. While it holds, the target's position is followed beyond
+    the frame (``virtual_pos``); with ``out_of_view_veto_needs_motion`` a frame without a motion
+    estimate ends it for the rest of the loss.
     """
     predicted_centre = (st.virtual_pos if st.virtual_pos is not None else st.pos).copy()
     if st.motion_estimator is not None:
@@ -76,7 +78,9 @@ def expected_target(st: "SequenceState", cfg: TrackerConfig, img: np.ndarray) ->
     lapsed = cfg.out_of_view_veto_needs_motion and st.vetoing and st.camera_motion is None
     out_of_view = (cfg.out_of_view_veto and st.motion_estimator is not None
                    and outside_share(predicted_box, st.image_wh) >= 1.0
-                   and (st.vetoing or st.lost_frames <= cfg.out_of_view_veto_grace) and not lapsed)
+                   and not lapsed
+                   # a loss the veto already had (and gave up) is not vetoed again
+                   and (st.vetoing or (st.lost_frames <= cfg.out_of_view_veto_grace and not st.left_view)))
     st.vetoing = out_of_view
     if out_of_view:
         st.virtual_pos = predicted_centre.copy()
