@@ -23,7 +23,8 @@ from ..track.state_model import STATE_FEATURES, choose_lost_threshold, choose_re
 from .metrics import lost_counts, on_target_frames
 
 __all__ = ["StateSamples", "collect_state_samples", "fit_state_model", "calibration_error", "lost_precision_recall",
-           "summarize_states", "run_many", "sample_provenance"]
+           "summarize_states", "run_many", "collect_seeded", "add_fit_arguments", "fit_record", "write_fitted",
+           "sample_provenance"]
 
 
 @dataclass

@@ -8,11 +8,21 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, Sequence
 
 from ..config import ConfigError, check_count as _count
 
 __all__ = ["ExtensionsConfig"]
+
+
+def _check_weights(name: str, weights: Sequence[float], features: Sequence[str], expected: str) -> None:
+    """``ConfigError`` unless ``weights`` are a fitted logistic model's: an intercept and one finite weight
+    per name of ``features`` (the state model's and the re-detection verifier's); ``expected`` opens the
+    message's account of what is needed."""
+    weights = tuple(weights)
+    if len(weights) != len(features) + 1 or not all(math.isfinite(float(w)) for w in weights):
+        raise ConfigError(f"{name}: {expected} {len(features) + 1} finite weights "
+                          f"(an intercept, then one per feature: {', '.join(features)}), got {len(weights)}")
 
 
 @dataclass(frozen=True)
@@ -270,15 +280,11 @@ class ExtensionsConfig:
             v = float(getattr(self, name))
             if not (math.isfinite(v) and -1.0 <= v <= 1.0):
                 raise ConfigError(f"{name}: expected a value in [-1, 1], got {getattr(self, name)!r}")
-        verifier = tuple(self.redetect_verifier_weights)
-        if verifier:
+        if tuple(self.redetect_verifier_weights):
             from .redetect_verifier import REDETECT_FEATURES
 
-            if len(verifier) != len(REDETECT_FEATURES) + 1 or not all(math.isfinite(float(w)) for w in verifier):
-                raise ConfigError(
-                    f"redetect_verifier_weights: expected () (no verifier) or {len(REDETECT_FEATURES) + 1} finite weights "
-                    f"(an intercept, then one per feature: {', '.join(REDETECT_FEATURES)}), got {len(verifier)}"
-                )
+            _check_weights("redetect_verifier_weights", self.redetect_verifier_weights, REDETECT_FEATURES,
+                           "expected () (no verifier) or")
         for name in ("redetect_min_score", "redetect_min_iou", "redetect_ring_min_score", "redetect_lookalike_ratio",
                      "redetect_verifier_min",
                      "scale_filter_weight", "scale_filter_aspect_weight", "weak_peak_ratio", "state_regain_above",
@@ -294,12 +300,7 @@ class ExtensionsConfig:
         if self.state_model == "calibrated":
             from .state_model import STATE_FEATURES
 
-            weights = tuple(self.state_weights)
-            if len(weights) != len(STATE_FEATURES) + 1 or not all(math.isfinite(float(w)) for w in weights):
-                raise ConfigError(
-                    f"state_weights: state_model='calibrated' needs {len(STATE_FEATURES) + 1} finite weights "
-                    f"(an intercept, then one per feature: {', '.join(STATE_FEATURES)}), got {len(weights)}"
-                )
+            _check_weights("state_weights", self.state_weights, STATE_FEATURES, "state_model='calibrated' needs")
         lo, hi = float(self.state_lost_below), float(self.state_tracked_above)
         if not (0.0 <= lo <= hi <= 1.0):
             raise ConfigError(f"state_lost_below and state_tracked_above: expected 0 <= lost_below <= tracked_above <= 1, "
