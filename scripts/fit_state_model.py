@@ -60,7 +60,7 @@ def _collect(args: argparse.Namespace, options: dict, overrides: dict) -> tuple[
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
 
     def make(seed: int):
-        return load_tracker(args.model, seed=seed, **overrides)
+        return load_tracker(args.model, head=args.head, seed=seed, **overrides)
 
     return run_many(make, jobs, seeds, progress=lambda line: print(line, file=sys.stderr, flush=True)), variants
 

@@ -22,11 +22,12 @@ PACKAGE = Path(comet_tracker.__file__).resolve().parent
 ROOT = PACKAGE.parents[1]
 
 # subcommand -> {flag (or positional dest): default}, as the CLI declared them before it moved into cli/
+# (plus --head on track and eval, added since: a trained head under a zoo model's preset)
 FLAGS = {
     "demo": {"--output": Path("demo"), "--frames": None, "--seed": None, "--model": "comet-lite0", "--device": "cpu"},
-    "track": {"source": None, "--init": None, "--model": "comet-lite0", "--output": Path("track_out"), "--video": False,
+    "track": {"source": None, "--init": None, "--model": "comet-lite0", "--head": None, "--output": Path("track_out"), "--video": False,
               "--device": "cpu", "--max-frames": None, "--no-progress": False, "--force": False, "--set": []},
-    "eval": {"--dataset": None, "--root": None, "--tracker": None, "--model": None, "--output": None, "--sequences": None,
+    "eval": {"--dataset": None, "--root": None, "--tracker": None, "--model": None, "--head": None, "--output": None, "--sequences": None,
              "--dataset-option": [], "--workers": 1, "--runs": 1, "--peer-models": None, "--device": "cpu",
              "--threads": None, "--absent": "exclude", "--set": [], "--perturb": []},
     "report": {"--results": None, "--dataset": None, "--root": None, "--trackers": None, "--output": None,

@@ -3,6 +3,10 @@ from __future__ import annotations
 
 from typing import Any, Optional, Sequence
 
+HEAD_HELP = ("a head checkpoint (.safetensors, checkpoint folder or training run folder) to run under the zoo model's "
+             "preset: its tracker settings and size bounds; the bundled lost-state fit is for the bundled head, so the "
+             "state is the classifier's flag")
+
 TRACKER_SET_HELP = ("override a TrackerConfig setting for this run, repeatable (TOML value syntax; grouped path or flat name, "
                     "e.g. algorithm.box_refinement_iter=3 or lost_motion_model=none)")
 

@@ -5,11 +5,11 @@ import argparse
 import sys
 from pathlib import Path
 
-from ._common import TRACKER_SET_HELP, csv_list, dataset_options, set_overrides
+from ._common import HEAD_HELP, TRACKER_SET_HELP, csv_list, dataset_options, set_overrides
 
 # how the Experiment's messages name its arguments: by these flags
 LABELS = {
-    "dataset": "--dataset", "root": "--root", "tracker": "--tracker", "model": "--model", "output": "--output",
+    "dataset": "--dataset", "root": "--root", "tracker": "--tracker", "model": "--model", "head": "--head", "output": "--output",
     "sequences": "--sequences", "dataset_options": "--dataset-option", "workers": "--workers", "runs": "--runs",
     "peer_models": "--peer-models", "device": "--device", "threads": "--threads", "absent": "--absent",
     "overrides": "--set", "perturbations": "--perturb",
@@ -22,6 +22,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--root", required=True, type=Path, help="dataset root folder")
     p.add_argument("--tracker", required=True, help="comet-lite0, comet-r50, a variant, a checkpoint path, atom, csrt, kcf, nano, vit")
     p.add_argument("--model", default=None, help="zoo name or checkpoint for COMET-family trackers")
+    p.add_argument("--head", default=None, help=HEAD_HELP + " (results go to <tracker>+<head name>/)")
     p.add_argument("--output", required=True, type=Path, help="results folder")
     p.add_argument("--sequences", type=csv_list, default=None, metavar="A,B", help="only these sequences")
     p.add_argument("--dataset-option", action="append", default=[], metavar="KEY=VALUE", dest="dataset_options",
@@ -47,7 +48,7 @@ def experiment(args: argparse.Namespace):
 
     return Experiment(
         dataset=args.dataset, root=args.root, tracker=args.tracker, output=args.output, model=args.model,
-        sequences=args.sequences, dataset_options=dataset_options(args.dataset_options), workers=args.workers,
+        head=args.head, sequences=args.sequences, dataset_options=dataset_options(args.dataset_options), workers=args.workers,
         runs=args.runs, peer_models=args.peer_models, device=args.device, threads=args.threads,
         absent=args.absent or "exclude", overrides=set_overrides(args.set), perturbations=list(args.perturb or []),
         command=["comet-tracker", *sys.argv[1:]], labels=LABELS,

@@ -5,9 +5,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from ._common import TRACKER_SET_HELP, set_overrides
+from ._common import HEAD_HELP, TRACKER_SET_HELP, set_overrides
 
-LABELS = {"init": "--init", "output": "--output", "max_frames": "--max-frames", "force": "--force",
+LABELS = {"init": "--init", "head": "--head", "output": "--output", "max_frames": "--max-frames", "force": "--force",
           "overrides": "--set"}
 
 
@@ -16,6 +16,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("source", help="video file, image folder, sequence folder, or webcam:N")
     p.add_argument("--init", default=None, metavar="X,Y,W,H", help="first-frame box (top-left x, y, width, height)")
     p.add_argument("--model", default="comet-lite0", help="zoo name or checkpoint path (default: comet-lite0)")
+    p.add_argument("--head", default=None, help=HEAD_HELP)
     p.add_argument("--output", type=Path, default=Path("track_out"), help="output folder for boxes.txt (and the video)")
     p.add_argument("--video", action="store_true", help="also write an annotated mp4")
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1, ...)")
@@ -30,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
     from ..track.app import run_track
 
     run_track(
-        args.source, init=args.init, model=args.model, output=args.output, video=bool(args.video),
+        args.source, init=args.init, model=args.model, head=args.head, output=args.output, video=bool(args.video),
         device=args.device, max_frames=args.max_frames, progress=not args.no_progress, force=bool(args.force),
         overrides=set_overrides(args.set), command=["comet-tracker", *sys.argv[1:]], labels=LABELS,
     )

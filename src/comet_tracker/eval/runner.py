@@ -99,8 +99,8 @@ class TrackerSpec:
     """A picklable recipe for a fresh tracker (one per sequence and run, built in the worker).
 
     ``kind`` is ``"peer"`` (an OpenCV tracker by name, ``peer_models`` for nano/vit) or ``"comet"``
-    (``comet_tracker.load_tracker(name, device, **overrides)``: zoo names, variants, ``atom``,
-    checkpoint paths).
+    (``comet_tracker.load_tracker(name, device, head=head, **overrides)``: zoo names, variants, ``atom``,
+    checkpoint paths; ``head``: another head under a zoo name's preset).
     """
 
     kind: str
@@ -108,6 +108,7 @@ class TrackerSpec:
     device: str = "cpu"
     peer_models: Optional[str] = None
     overrides: tuple[tuple[str, Any], ...] = ()
+    head: Optional[str] = None
 
     @property
     def deterministic(self) -> bool:
@@ -137,7 +138,7 @@ class TrackerSpec:
             return create_peer(self.name, self.peer_models)
         from .. import load_tracker
 
-        return load_tracker(self.name, device=self.device, **dict(self.overrides))
+        return load_tracker(self.name, device=self.device, head=self.head, **dict(self.overrides))
 
 
 def resolve_tracker(
@@ -146,9 +147,12 @@ def resolve_tracker(
     device: str = "cpu",
     peer_models: Optional[str | Path] = None,
     labels: Optional[Mapping[str, str]] = None,
+    head: Optional[str | Path] = None,
 ) -> tuple[str, TrackerSpec]:
     """``(result folder name, TrackerSpec)`` for a ``tracker`` name and an optional ``model``.
 
+    ``head``: a head checkpoint (file, checkpoint folder or run folder) run under the zoo preset that
+    ``tracker`` (or ``model``) names; the folder is then ``<name>+<head label>`` (``comet-lite0+ft``).
     ``labels``: how messages name the arguments (the CLI: ``{"tracker": "--tracker", ...}``).
     """
     name_of = dict(labels or {})
@@ -156,17 +160,31 @@ def resolve_tracker(
         raise ValueError(f"{name_of.get('tracker', 'tracker')}: expected a tracker name or checkpoint path")
     key = tracker.strip()
     if key.lower() in PEER_TRACKERS:
-        if model:
-            raise ValueError(f"{name_of.get('model', 'model')} applies to COMET-family trackers, "
-                             f"not to the OpenCV tracker {key!r}")
+        for given, arg in ((model, "model"), (head, "head")):
+            if given:
+                raise ValueError(f"{name_of.get(arg, arg)} applies to COMET-family trackers, "
+                                 f"not to the OpenCV tracker {key!r}")
         peer_model_paths(key.lower(), peer_models, name_of.get("peer_models", "peer_models"))  # fail before any run
         spec = TrackerSpec("peer", key.lower(), device, str(peer_models) if peer_models else None)
         return key.lower(), spec
     from ..models.zoo import looks_like_path
 
     name = Path(key).stem if looks_like_path(key) else key
+    head_path = None
+    if head is not None:
+        from ..models.checkpoint import head_file
+        from ..track.loading import head_label
+
+        if looks_like_path(model or key):
+            raise ValueError(f"{name_of.get('head', 'head')}: runs a head under a zoo model's preset; "
+                             f"{model or key!r} is a checkpoint path, not a zoo name")
+        try:
+            head_path = str(head_file(head))
+        except FileNotFoundError as exc:
+            raise FileNotFoundError(f"{name_of.get('head', 'head')}: {exc}") from None
+        name = f"{name}+{head_label(head)}"
     name = re.sub(r"[^A-Za-z0-9_.+-]", "_", name) or "tracker"
-    return name, TrackerSpec("comet", model or key, device)
+    return name, TrackerSpec("comet", model or key, device, head=head_path)
 
 
 
@@ -220,7 +238,17 @@ def _versions() -> dict[str, str]:
     return out
 
 
-_SETTINGS_KEYS = ("tracker", "model", "dataset", "dataset_options", "runs", "overrides", "perturbations")
+_SETTINGS_KEYS = ("tracker", "model", "head", "dataset", "dataset_options", "runs", "overrides", "perturbations")
+
+
+def _head_identity(head: Optional[str]) -> Optional[dict[str, str]]:
+    """``settings.json``'s ``head``: the file and its SHA-256, so that a folder resumes only with the same
+    weights (None: the model's own head)."""
+    if head is None:
+        return None
+    from ..models.checkpoint import file_sha256
+
+    return {"path": str(Path(head).resolve()), "sha256": file_sha256(head)}
 
 
 def _holds_results(folder: Path, sequences: Seq[Sequence]) -> bool:
@@ -374,7 +402,8 @@ class Experiment:
     """One tracker on one benchmark, tracked, saved, scored and plotted: ``comet-tracker eval`` in Python.
 
     The arguments are the ``eval`` flags (module docstring, README "Evaluate") as Python values:
-    ``dataset``, ``root``, ``tracker``, ``output``, ``model``, ``sequences`` (names, None: all),
+    ``dataset``, ``root``, ``tracker``, ``output``, ``model``, ``head`` (another head under the zoo
+    preset ``tracker`` names; :func:`resolve_tracker`), ``sequences`` (names, None: all),
     ``workers``, ``runs``, ``threads`` (None: ``cpu_count // workers``), ``device``, ``peer_models``
     and ``absent`` as the flags of those names; ``dataset_options``: the reader's keyword options
     (``{"canvas": True}``; ``--dataset-option``); ``overrides``: ``TrackerConfig`` fields for
@@ -395,6 +424,7 @@ class Experiment:
     tracker: str
     output: str | Path
     model: Optional[str] = None
+    head: Optional[str | Path] = None
     sequences: Optional[Seq[str]] = None
     dataset_options: Mapping[str, Any] = field(default_factory=dict)
     workers: int = 1
@@ -438,7 +468,7 @@ class Experiment:
         root = Path(self.root)
         if not root.is_dir():
             raise FileNotFoundError(f"{self._name('root')}: dataset root not found: {root}")
-        name, spec = resolve_tracker(self.tracker, self.model, self.device, self.peer_models, self.labels)
+        name, spec = resolve_tracker(self.tracker, self.model, self.device, self.peer_models, self.labels, self.head)
         overrides = dict(self.overrides or {})
         if overrides:
             if spec.kind == "peer":
@@ -472,6 +502,7 @@ class Experiment:
         return {
             "tracker": name,
             "model": None if spec.kind == "peer" else spec.name,
+            "head": _head_identity(spec.head),
             "dataset": self.dataset,
             "dataset_options": options,
             "perturbations": perturbation_label(perturbations) or None,

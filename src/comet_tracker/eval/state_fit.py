@@ -194,8 +194,10 @@ def run_many(make_tracker: Callable[[int], Any], sequences: Iterable[tuple[Seque
 
 def add_fit_arguments(ap: Any, variant_help: str) -> None:
     """The command-line options the fitting scripts share (``scripts/fit_state_model.py``,
-    ``scripts/fit_redetect_verifier.py``): the model, the videos and their variants, the seeds and L2."""
+    ``scripts/fit_redetect_verifier.py``): the model (and a head under its preset), the videos and their
+    variants, the seeds and L2."""
     ap.add_argument("--model", default="comet-lite0")
+    ap.add_argument("--head", default=None, help="a trained head to fit for, run under --model's zoo preset")
     ap.add_argument("--dataset", default="folder")
     ap.add_argument("--root", type=Path, default=None, help="the videos to track (omit to fit --add-samples alone)")
     ap.add_argument("--sequences", default=None)
@@ -211,7 +213,8 @@ def fit_record(args: Any, options: Mapping[str, Any], sources: Iterable[str], sa
     its options, the samples' sequences, variants and seeds, the extra sample files, the L2 weight,
     the tracker overrides (less ``fitted_setting``, which the file itself sets) and the time."""
     return {
-        "model": args.model, "dataset": args.dataset, "root": args.root.name if args.root else None,
+        "model": args.model, "head": None if getattr(args, "head", None) is None else str(args.head),
+        "dataset": args.dataset, "root": args.root.name if args.root else None,
         "dataset_options": dict(options), **sample_provenance(sources),
         "sample_files": sample_files, "l2": args.l2,
         "overrides": {k: v for k, v in overrides.items() if k != fitted_setting},

@@ -152,6 +152,7 @@ def run_track(
     *,
     init: Optional[str | Sequence[float] | np.ndarray] = None,
     model: str = "comet-lite0",
+    head: Optional[str | Path] = None,
     output: str | Path = "track_out",
     video: bool = False,
     device: str = "cpu",
@@ -164,12 +165,12 @@ def run_track(
 ) -> dict[str, Any]:
     """``comet-tracker track``: track one object through ``source`` into ``output``; returns ``run.json``'s content.
 
-    ``source``: a video file, image folder, sequence folder or ``webcam:N``; ``init``: the first-frame
-    box ``(x, y, w, h)`` (or ``"X,Y,W,H"``), else the source's first ground-truth row, else the
-    interactive picker; ``overrides``: ``TrackerConfig`` fields; ``video``: also an annotated mp4;
-    ``force``: replace an earlier run's results in ``output``; ``command``: what ``run.json`` records
-    (default: this process's ``sys.argv``); ``labels``: how messages name the arguments (the CLI:
-    its flags, ``{"init": "--init", ...}``).
+    ``source``: a video file, image folder, sequence folder or ``webcam:N``; ``head``: another head under
+    ``model``'s zoo preset (``load_tracker``); ``init``: the first-frame box ``(x, y, w, h)`` (or
+    ``"X,Y,W,H"``), else the source's first ground-truth row, else the interactive picker; ``overrides``:
+    ``TrackerConfig`` fields; ``video``: also an annotated mp4; ``force``: replace an earlier run's results
+    in ``output``; ``command``: what ``run.json`` records (default: this process's ``sys.argv``);
+    ``labels``: how messages name the arguments (the CLI: its flags, ``{"init": "--init", ...}``).
 
     Everything is checked before any output is touched: the arguments, the output folder (refused when
     it holds results of an earlier run, unless ``force``), the source, the init box against the
@@ -186,8 +187,7 @@ def run_track(
     init_name, output_name = name_of.get("init", "init"), name_of.get("output", "output")
     if max_frames is not None and max_frames < 1:
         raise ValueError(f"{name_of.get('max_frames', 'max_frames')}: expected a positive integer, got {max_frames}")
-    init = _init_argument(init, init_name)
-    overrides = dict(overrides or {})
+    init, overrides = _init_argument(init, init_name), dict(overrides or {})
     check_overrides(overrides, name_of.get("overrides", "overrides"))
     out_dir = check_output_dir(output, output_name)
     src = open_source(source)
@@ -212,7 +212,7 @@ def run_track(
             init = select_roi(first, init_name)
             flag = "ROI"
         init = _check_init(init, first, flag)
-        tracker = load_tracker(model, device=device, **overrides)
+        tracker = load_tracker(model, device=device, head=head, **overrides)
         t0 = time.perf_counter()
         tracker.initialize(first, init)  # the last check: a box the tracker refuses touches no output
         t_track = time.perf_counter()
@@ -220,7 +220,7 @@ def run_track(
             out_dir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise ValueError(f"{output_name}: cannot create {out_dir}: {exc.strerror or exc}") from None
-        run_info = _run_info(tracker, model, overrides, source, init, device, command)
+        run_info = _run_info(tracker, model, head, overrides, source, init, device, command)
         atomic_write_text(out_dir / RUN_FILE, json.dumps(run_info, indent=2, default=str) + "\n")
         written, short = _track_frames(tracker, src, first, frames, init, t_track, out_dir, video_name, max_frames,
                                        progress, run_info)
@@ -241,14 +241,15 @@ def _init_argument(init: Any, name: str) -> Optional[np.ndarray]:
     return box
 
 
-def _run_info(tracker: Any, model: str, overrides: dict[str, Any], source: str, init: np.ndarray, device: str,
-              command: Optional[Sequence[str]]) -> dict[str, Any]:
+def _run_info(tracker: Any, model: str, head: Optional[str | Path], overrides: dict[str, Any], source: str,
+              init: np.ndarray, device: str, command: Optional[Sequence[str]]) -> dict[str, Any]:
     """``run.json``'s content when tracking starts (``status`` running)."""
     from .._version import __version__
     from ..config import to_dict
 
     return {
         "model": str(model),
+        "head": None if head is None else str(head),
         "tracker": tracker.name,
         "card": {k: v for k, v in getattr(tracker, "card", {}).items() if k != "tracker"},
         "tracker_config": to_dict(tracker.config) if getattr(tracker, "config", None) is not None else None,

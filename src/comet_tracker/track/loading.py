@@ -2,7 +2,9 @@
 
 * :func:`load_model`: a zoo name or a head checkpoint -> the backbone runner, the head, the
   :class:`TrackerConfig` (zoo entry, then the bundled state model, then the model card's
-  ``"tracker"`` table, then the caller's overrides) and the label; ``load_tracker`` (in
+  ``"tracker"`` table, then the caller's overrides; with ``head=`` another head under a bundled
+  entry's preset: the entry, the bundled card's table, the given head's table, the overrides) and
+  the label; ``load_tracker`` (in
   :mod:`comet_tracker.track.tracker`) builds the tracker from them.
 * :func:`shared_backbone_runner`: one backbone runner per model and runtime settings in a process,
   shared by its trackers (``_SHARED_RUNNERS``); :func:`backbone_runner` wraps one backbone.
@@ -34,6 +36,7 @@ __all__ = [
     "backbone_runner",
     "shared_backbone_runner",
     "head_test_stream",
+    "head_label",
 ]
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -142,6 +145,27 @@ def _bundled_layer(entry: Any, file_name: str, what: str, read: Any) -> tuple[st
     return (f"{path.name}", read(path))
 
 
+def head_label(head: PathLike) -> str:
+    """A short name for a ``head=`` argument: the file's stem, or the folder's name for a checkpoint or
+    run folder (``runs/ft`` -> ``ft``), as trackers and result folders are labelled
+    (``comet-lite0+ft``)."""
+    p = Path(os.fspath(head)).expanduser()
+    return (p.stem if p.suffix == ".safetensors" else p.name) or "head"
+
+
+def _preset_card_layer(entry: Any) -> tuple[str, Mapping[str, Any]]:
+    """The bundled head card's ``"tracker"`` table of zoo ``entry``, as a config layer for another head
+    run under the entry's preset (``head=``): the per-frame size bounds are part of what the zoo name
+    means, so a head fine-tuned from the bundled one keeps them. The fitted lost state and
+    re-detection verifier are not: they were fitted on the bundled head's evidence."""
+    from ..models import zoo
+    from ..models.checkpoint import read_card
+
+    path = zoo.bundled_weight_path(entry.head_file)
+    table = read_card(path).get("tracker") if path.is_file() else None
+    return (f"{entry.name} preset (bundled model card 'tracker')", table if isinstance(table, Mapping) else {})
+
+
 # --------------------------------------------------------------------------------------------------
 # models
 # --------------------------------------------------------------------------------------------------
@@ -165,11 +189,22 @@ def _resolve_files(name: str, want_head: bool, head: PathLike | None, backbone_w
     if zoo.looks_like_path(name) or (Path(name).expanduser().is_dir() and not zoo.is_model_name(name)):
         from ..models.checkpoint import head_file
 
+        if head is not None:
+            raise ValueError(f"head: runs another head under a zoo model's preset; {name!r} is a checkpoint "
+                             f"path, not a zoo name (pass the checkpoint alone)")
+
         try:  # a head file, a checkpoint folder or a training run folder
             return None, head_file(name), None, None, None
         except FileNotFoundError as exc:
             raise FileNotFoundError(f"model: {exc}") from None
     entry = zoo.get_entry(name)
+    if head is not None:
+        from ..models.checkpoint import head_file
+
+        try:  # like a model path: a head file, a checkpoint folder or a training run folder
+            head = head_file(head)
+        except FileNotFoundError as exc:
+            raise FileNotFoundError(f"head: {exc}") from None
     if want_head or head is not None:
         resolved = zoo.resolve(name, head=head, backbone_weights=backbone_weights)
         return entry, resolved.head_path, resolved.head_sha256, entry.backbone, resolved.backbone_weights
@@ -212,6 +247,8 @@ def load_model(
     layers: list[tuple[str, Mapping[str, Any]]] = []
     if entry is not None:
         layers.append((f"zoo entry {entry.name!r}", entry.tracker))
+        if head is not None and entry.bundled:
+            layers.append(_preset_card_layer(entry))
         # the bundled head's fitted state model (not for another head, nor when ATOM's state is asked for)
         if entry.state_file is not None and head is None and net is not None and canonical_overrides(overrides).get("extensions.state_model") != "classifier":
             from .state_model import read_state_file
@@ -230,5 +267,5 @@ def load_model(
     if cfg.use_iou_net and net is None:
         raise ValueError("use_iou_net=True needs a head checkpoint")
     backbone = shared_backbone_runner(str(backbone_name), bw, cfg, device)
-    label = entry.name if entry is not None else Path(name).stem
+    label = Path(name).stem if entry is None else entry.name if head is None else f"{entry.name}+{head_label(head)}"
     return LoadedModel(backbone, net if cfg.use_iou_net else None, cfg, device, label, card)
