@@ -4,7 +4,8 @@
         --data ../shared/data/train_crops --frames-per-sequence 10 --boxes 32 --json out.json
 
 ``--model`` (repeatable): a zoo name, a head checkpoint (``.safetensors``), a checkpoint folder
-(``.../step_00000200``) or a training run folder (its newest checkpoint). ``--data``: a ``folder``
+(``.../step_00000200``) or a training run folder (its newest checkpoint), or ``PRESET+HEAD``
+(``comet-lite0+runs/ft``: that head under the zoo preset's tracker settings, to compare heads). ``--data``: a ``folder``
 dataset; with ``train_crops`` (the default when ``../shared/data`` exists) the default sequences are
 the five held out for model selection (``comet_tracker.eval.calibration.HELD_OUT_SEQUENCES``).
 Full-frame sets such as ``../shared/data/real`` work as well (then all sequences by default).

@@ -118,3 +118,13 @@ def test_track_with_a_head_records_it(tmp_path):
     assert info["head"] == str(run) and info["tracker"] == "comet-lite0+ft" and info["status"] == "complete"
     assert info["tracker_config"]["extensions"]["max_scale_change"] == 1.05
     assert len((out / "boxes.txt").read_text().splitlines()) == 6
+
+
+def test_the_calibration_benchmark_compares_heads_under_one_preset(tmp_path):
+    from comet_tracker.eval.calibration import load_model as calibration_model
+
+    run, net = _own_head(tmp_path / "ft")
+    label, tracker = calibration_model(f"comet-lite0+{run}", backbone_runtime="torch", head_backend="torch")
+    assert label == "comet-lite0+ft" and tracker.name == "comet-lite0+ft"
+    assert torch.equal(next(tracker.head.parameters()), next(net.parameters()))
+    assert tracker.config.max_scale_change == 1.05 and tracker.config.search_area_scale == load_model("comet-lite0").config.search_area_scale

@@ -317,7 +317,8 @@ def _path_label(head: Path) -> str:
 
 
 def load_model(spec: str, device: str = "cpu", **overrides: Any) -> tuple[str, "Tracker"]:
-    """``(label, tracker)`` for a ``--model`` value (:func:`resolve_model_spec`), with ``TrackerConfig`` overrides.
+    """``(label, tracker)`` for a ``--model`` value (:func:`resolve_model_spec`), with ``TrackerConfig`` overrides;
+    ``PRESET+HEAD`` (``comet-lite0+runs/ft``) runs the head checkpoint HEAD under zoo model PRESET's settings.
 
     The tracker must have an IoU head (``use_iou_net``); any loading problem (unknown name, missing or
     corrupted file, bad override) becomes a :class:`CalibrationError` with the loader's message.
@@ -325,9 +326,16 @@ def load_model(spec: str, device: str = "cpu", **overrides: Any) -> tuple[str, "
     from ..config import ConfigError
     from ..track.tracker import load_tracker
 
-    label, target = resolve_model_spec(spec)
+    preset, sep, head = str(spec).partition("+")
+    head_path = None
+    if sep and Path(head).expanduser().exists():  # PRESET+HEAD: a trained head under a zoo preset
+        label, target = resolve_model_spec(preset)
+        head_path = resolve_model_spec(head)[1]
+        label = f"{label}+{_path_label(Path(head_path))}"
+    else:
+        label, target = resolve_model_spec(spec)
     try:
-        tracker = load_tracker(target, device, **overrides)
+        tracker = load_tracker(target, device, head=head_path, **overrides)
     except (ValueError, FileNotFoundError, RuntimeError, ConfigError) as exc:
         raise CalibrationError(f"model {spec!r}: {exc}") from None
     if tracker.head is None:
