@@ -146,11 +146,13 @@ def _bundled_layer(entry: Any, file_name: str, what: str, read: Any) -> tuple[st
 
 
 def head_label(head: PathLike) -> str:
-    """A short name for a ``head=`` argument: the file's stem, or the folder's name for a checkpoint or
-    run folder (``runs/ft`` -> ``ft``), as trackers and result folders are labelled
-    (``comet-lite0+ft``)."""
+    """A short name for a ``head=`` argument: the folder's name for a checkpoint or run folder and for the
+    ``head.safetensors`` inside one (``runs/ft`` -> ``ft``), else the file's stem, as trackers and result
+    folders are labelled (``comet-lite0+ft``)."""
     p = Path(os.fspath(head)).expanduser()
-    return (p.stem if p.suffix == ".safetensors" else p.name) or "head"
+    if p.suffix == ".safetensors":
+        return (p.parent.name if p.name == "head.safetensors" and p.parent.name else p.stem) or "head"
+    return p.name or "head"
 
 
 def _preset_card_layer(entry: Any) -> tuple[str, Mapping[str, Any]]:
