@@ -211,3 +211,44 @@ def test_a_failed_motion_estimate_ends_the_veto_only_when_the_veto_needs_motion(
     assert expected_target(st, cfg, img)[1] is (not needs_motion)
     with pytest.raises(ConfigError, match="out_of_view_veto_grace"):
         TrackerConfig(out_of_view_veto_grace=-1)
+
+
+def _panning_follow(st, cfg, img, camera=(-20.0, 0.0), target=(4.0, 0.0), frames=8):
+    """Tracked frames of a camera that pans to follow the target: the ground moves ``camera`` px per
+    frame in the image, the target only ``target``."""
+    from comet_tracker.track.target_motion import expected_target, motion_update
+
+    st.motion_estimator = _Motion(*([camera] * frames))
+    for _ in range(frames):
+        centre = st.pos.copy()
+        expected_target(st, cfg, img)  # the search centre moved with the camera
+        pos_before = st.pos.copy()
+        st.pos = centre + np.asarray(target)  # where the classifier finds the target
+        motion_update(st, cfg, "normal", pos_before)
+
+
+@pytest.mark.parametrize("follows", [True, False])
+def test_the_adaptive_model_keeps_a_target_the_camera_follows_in_the_image(follows):
+    """``lost_motion_model = "adaptive"``: after a camera that followed its target, a loss keeps the
+    search region out of the camera's motion and moves it at the target's image velocity; after a
+    target that moved with the ground (a plain pan), the region moves with the camera, as with "none"."""
+    from comet_tracker.track.target_motion import expected_target, motion_update
+
+    img = np.zeros((360, 640, 3), np.uint8)
+    cfg = TrackerConfig(camera_motion_compensation=True, lost_motion_model="adaptive", velocity_momentum=0.5)
+    st = _lost_state((400.0, 180.0), (0.0, 0.0))
+    target = (4.0, 0.0) if follows else (-20.0, 0.0)
+    _panning_follow(st, cfg, img, target=target)
+    assert (st.image_miss < st.ground_miss) is follows
+    np.testing.assert_allclose(st.image_velocity, target, rtol=0.01)  # a running mean from 0
+    start, v = st.pos.copy(), st.image_velocity.copy()
+    st.motion_estimator = _Motion((-20.0, 0.0), (-20.0, 0.0))
+    for k in (1, 2):  # two lost frames
+        expected_target(st, cfg, img)
+        held = motion_update(st, cfg, "not_found", st.pos.copy())
+        expected = start + k * (v if follows else np.array([-20.0, 0.0]))
+        np.testing.assert_allclose(st.pos, expected, atol=0.01)
+        np.testing.assert_allclose(held[:2] + held[2:] / 2, start + (0.0 if follows else k * np.array([-20.0, 0.0])), atol=0.01)
+    assert st.loss_in_image is follows
+    motion_update(st, cfg, "normal", st.pos.copy())  # found again: the next loss chooses anew
+    assert not st.loss_in_image

@@ -86,7 +86,13 @@ class ExtensionsConfig:
             on every lost frame until the target is found; an occluded target's region stays put. With camera-motion
             compensation the velocity is the target's motion relative to the background, which is
             what carries a target that the camera follows back into view. The reported box stays
-            the last one found either way (state ``"lost"``).
+            the last one found either way (state ``"lost"``). ``"adaptive"``: each loss picks one of
+            two predictions, by which of them missed the found target less over the tracked frames
+            before it (running means of the miss, ``velocity_momentum``): the ground's (the camera's
+            motion alone, as ``"none"``) or the image's (no camera motion: the region moves at the
+            target's recent velocity in the image for at most ``max_extrapolation_frames`` lost frames,
+            then stays, as when the camera follows the target, or over water whose flow the
+            camera-motion estimate follows); a loss the out-of-view veto holds always the ground's.
         velocity_momentum: weight of the newest displacement in the velocity's running average
             (only frames flagged normal or hard-negative, after a tracked frame, update it).
         max_extrapolation_frames: lost frames over which the search region keeps moving.
@@ -220,7 +226,7 @@ class ExtensionsConfig:
     scale_filter_step: float = 1.02
     scale_filter_rate: float = 0.025
     # -- occlusion handling (beyond the paper)
-    lost_motion_model: Literal["none", "constant_velocity", "out_of_view"] = "none"
+    lost_motion_model: Literal["none", "constant_velocity", "out_of_view", "adaptive"] = "none"
     velocity_momentum: float = 0.2
     max_extrapolation_frames: int = 15
     # -- drone video: camera motion and re-detection (beyond the paper)
@@ -264,8 +270,8 @@ class ExtensionsConfig:
 
     def __post_init__(self) -> None:
         _count("filter_update_delay", self.filter_update_delay)
-        if self.lost_motion_model not in ("none", "constant_velocity", "out_of_view"):
-            raise ConfigError("lost_motion_model: expected 'none', 'constant_velocity' or 'out_of_view', "
+        if self.lost_motion_model not in ("none", "constant_velocity", "out_of_view", "adaptive"):
+            raise ConfigError("lost_motion_model: expected 'none', 'constant_velocity', 'out_of_view' or 'adaptive', "
                               f"got {self.lost_motion_model!r}")
         if not (0.0 < self.velocity_momentum <= 1.0):
             raise ConfigError(f"velocity_momentum: expected a value in (0, 1], got {self.velocity_momentum!r}")

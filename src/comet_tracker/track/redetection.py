@@ -264,4 +264,5 @@ def jump_to(tracker: "Tracker", found: Found) -> float:
     st.held_box = None
     st.virtual_pos = None
     st.left_view = False
+    st.loss_in_image = False
     return float(score)

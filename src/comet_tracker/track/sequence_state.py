@@ -84,6 +84,14 @@ class SequenceState:
     left_view: bool = False  # this loss began with the veto (lost_motion_model 'out_of_view'); reset when found
     last_score: float = 1.0  # the last frame's classifier score
     velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))  # image px / frame (lost_motion_model)
+    # lost_motion_model 'adaptive': the target's image velocity (camera included), how far each of the two
+    # motion predictors missed the found target recently, this frame's camera shift of the search centre,
+    # and whether the current loss keeps the target in the image (the camera follows it)
+    image_velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    ground_miss: float = 0.0
+    image_miss: float = 0.0
+    camera_shift: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    loss_in_image: bool = False
     lost_frames: int = 0  # consecutive frames the target has not been found
     held_box: Optional[np.ndarray] = None  # the box reported while the target is lost
     last_seen: Optional[LastSeen] = None  # the last confidently tracked frame (redetect_lookalike_check)

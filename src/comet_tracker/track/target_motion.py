@@ -6,7 +6,8 @@ Two motions, both beyond the paper and both off in ``TrackerConfig``:
   lost target's held box, with the frame-to-frame image motion that ``SequenceState.motion_estimator``
   measures, and tells whether that motion carried a tracked target wholly out of view
   (``out_of_view_veto``: the frame is then not_found, whatever the classifier says);
-* the target's own (``lost_motion_model``): :func:`motion_update` keeps a running velocity from
+* the target's own (``lost_motion_model``; ``"adaptive"``: per loss, the ground's prediction or the
+  image's, whichever missed less while tracked): :func:`motion_update` keeps a running velocity from
   tracked-to-tracked steps (relative to the background when the camera's motion is compensated:
   the step is measured from the compensated position) and, while the target is lost (or, with
   ``"out_of_view"``, only in a loss that began with the veto), moves the search region along it, beyond the frame
@@ -46,11 +47,13 @@ def compensate_camera_motion(st: "SequenceState", img: np.ndarray, centre: np.nd
     prev_box = np.concatenate([st.pos - st.target_sz / 2.0, st.target_sz])
     est = st.motion_estimator.estimate(img, prev_box)
     st.camera_motion = est
-    if est is None:
+    st.camera_shift = np.zeros(2)
+    if est is None or st.loss_in_image:  # a loss the camera follows: the target stays in the image
         return centre
     # While the target is lost, its position may leave the frame (a pan): it is followed
     # unclamped, so that when the view comes back the search region comes back with it.
     moved = apply_motion(est.matrix, centre)
+    st.camera_shift = moved - centre
     _move_search_centre(st, moved)
     if st.held_box is not None:
         c = apply_motion(est.matrix, st.held_box[:2] + st.held_box[2:] / 2.0)
@@ -90,12 +93,37 @@ def expected_target(st: "SequenceState", cfg: TrackerConfig, img: np.ndarray) ->
 
 def extrapolates(st: "SequenceState", cfg: TrackerConfig) -> bool:
     """Whether this lost frame moves the search region along the target's velocity (``lost_motion_model``):
-    ``"constant_velocity"`` on any of the first ``max_extrapolation_frames`` lost frames,
+    ``"constant_velocity"`` on any of the first ``max_extrapolation_frames`` lost frames (``"adaptive"``
+    the same in a loss that keeps the target in the image: its image velocity),
     ``"out_of_view"`` on every lost frame of a loss that began with the out-of-view veto (the camera
     carried the tracked target out of the frame), until the target is found again."""
-    if cfg.lost_motion_model == "constant_velocity":
+    if cfg.lost_motion_model == "constant_velocity" or (cfg.lost_motion_model == "adaptive" and st.loss_in_image):
         return st.lost_frames <= cfg.max_extrapolation_frames
     return cfg.lost_motion_model == "out_of_view" and st.left_view
+
+
+def _start_loss_in_image(st: "SequenceState", cfg: TrackerConfig) -> None:
+    """``lost_motion_model = "adaptive"``, the first lost frame: when the image's prediction (the target's
+    own image velocity) missed the found target less than the ground's (the camera's motion alone),
+    this loss keeps the search region and the held box out of the camera's motion, starting with this
+    frame's shift."""
+    if cfg.lost_motion_model != "adaptive" or st.vetoing or not st.image_miss < st.ground_miss:
+        return
+    st.loss_in_image = True
+    centre = st.virtual_pos if st.virtual_pos is not None else st.pos
+    _move_search_centre(st, centre - st.camera_shift)
+    st.held_box = output_box(st)
+
+
+def _note_motion(st: "SequenceState", m: float, step: np.ndarray) -> None:
+    """A tracked-to-tracked ``step`` (relative to the camera-moved position): the velocity over the
+    ground, the image velocity, and how far each prediction missed (running means, weight ``m``): the
+    ground's (the camera's motion alone) by the step, the image's by the step in the image less its velocity."""
+    image_step = step + st.camera_shift
+    st.ground_miss = (1.0 - m) * st.ground_miss + m * float(np.hypot(*step))
+    st.image_miss = (1.0 - m) * st.image_miss + m * float(np.hypot(*(image_step - st.image_velocity)))
+    st.velocity = (1.0 - m) * st.velocity + m * step
+    st.image_velocity = (1.0 - m) * st.image_velocity + m * image_step
 
 
 def motion_update(st: "SequenceState", cfg: TrackerConfig, flag: str, pos_before: np.ndarray) -> np.ndarray:
@@ -105,9 +133,12 @@ def motion_update(st: "SequenceState", cfg: TrackerConfig, flag: str, pos_before
     if flag == "not_found":
         if st.held_box is None:
             st.held_box = output_box(st)
+            _start_loss_in_image(st, cfg)
         st.lost_frames += 1
         if extrapolates(st, cfg):
-            if cfg.lost_motion_model == "out_of_view":
+            if st.loss_in_image:
+                _move_search_centre(st, (st.virtual_pos if st.virtual_pos is not None else st.pos) + st.image_velocity)
+            elif cfg.lost_motion_model == "out_of_view":
                 # the target may be beyond the frame edge: its unclamped position is the one that moves
                 _move_search_centre(st, (st.virtual_pos if st.virtual_pos is not None else st.pos) + st.velocity)
             else:
@@ -115,9 +146,9 @@ def motion_update(st: "SequenceState", cfg: TrackerConfig, flag: str, pos_before
         return st.held_box.copy()
     if flag in ("normal", "hard_negative") and st.lost_frames == 0:
         # a re-detection jump after a loss is not motion, so only tracked-to-tracked steps count
-        m = cfg.velocity_momentum
-        st.velocity = (1.0 - m) * st.velocity + m * (st.pos - pos_before)
+        _note_motion(st, cfg.velocity_momentum, st.pos - pos_before)
     st.lost_frames = 0
     st.held_box = None
     st.left_view = False
+    st.loss_in_image = False
     return output_box(st)
