@@ -108,7 +108,7 @@ def test_eval_with_a_head_records_it_and_resumes_only_with_the_same_weights(tmp_
     assert "already holds results" in capsys.readouterr().err
 
 
-def test_track_with_a_head_records_it(tmp_path):
+def test_track_with_a_head_records_it_and_a_bare_checkpoint_says_what_it_ran(tmp_path, capsys):
     data = tmp_path / "data"
     _write_sequence(data, "a")
     run, _ = _own_head(tmp_path / "ft")
@@ -118,6 +118,10 @@ def test_track_with_a_head_records_it(tmp_path):
     assert info["head"] == str(run) and info["tracker"] == "comet-lite0+ft" and info["status"] == "complete"
     assert info["tracker_config"]["extensions"]["max_scale_change"] == 1.05
     assert len((out / "boxes.txt").read_text().splitlines()) == 6
+    assert "note:" not in capsys.readouterr().err
+    assert main(["track", str(data / "a"), "--model", str(run), "--output", str(tmp_path / "bare"), "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "paper's" in err and f"--head {run}" in err
 
 
 def test_the_calibration_benchmark_compares_heads_under_one_preset(tmp_path):

@@ -225,7 +225,7 @@ def run_track(
         written, short = _track_frames(tracker, src, first, frames, init, t_track, out_dir, video_name, max_frames,
                                        progress, run_info)
         elapsed = time.perf_counter() - t0
-    _print_summary(tracker, source, elapsed, out_dir, written, run_info["frames"], short)
+    _print_summary(tracker, model, source, elapsed, out_dir, written, run_info["frames"], short)
     return run_info
 
 
@@ -328,11 +328,14 @@ def _track_frames(tracker: Any, src: Any, first: np.ndarray, frames: Any, init: 
     return [boxes_path] + ([writer.path] if writer is not None else []), (announced if short else None)
 
 
-def _print_summary(tracker: Any, source: str, elapsed: float, out_dir: Path, written: list[Path], n: int,
-                   announced: Optional[int]) -> None:
+def _print_summary(tracker: Any, model: str, source: str, elapsed: float, out_dir: Path, written: list[Path],
+                   n: int, announced: Optional[int]) -> None:
     """The lines ``track`` prints at the end: a warning when the source ended before the ``announced``
-    frame count (None: it did not), then frames, frame rate, files, and the per-stage times."""
+    frame count (None: it did not), then frames, frame rate, files, and the per-stage times; for a bare
+    checkpoint ``model``, a note that it ran with the paper's tracker settings, and how to run it as a preset."""
     import torch
+
+    from ..models.zoo import looks_like_path
 
     if announced is not None:
         print(f"warning: {source}: read {n} of the {announced} frames its container announces; the file "
@@ -347,3 +350,7 @@ def _print_summary(tracker: Any, source: str, elapsed: float, out_dir: Path, wri
     print("per frame, wall ms: " + ", ".join(f"{k} {v:.1f}" for k, v in summary["ms"].items()))
     print("per frame, CPU ms:  " + ", ".join(f"{k} {v:.1f}" for k, v in summary["cpu_ms"].items())
           + f" (total {summary['cpu_ms_per_frame']:.1f}; torch threads {torch.get_num_threads()})")
+    if looks_like_path(model) and not (getattr(tracker, "card", None) or {}).get("tracker"):
+        print(f"note: {model} is a checkpoint without tracker settings, so it ran with the paper's (288 px crop, "
+              f"5 refinement steps, no drone-video settings); --model comet-lite0 --head {model} runs it as the "
+              f"default tracker", file=sys.stderr)
