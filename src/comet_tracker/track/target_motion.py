@@ -32,6 +32,11 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = ["expected_target", "compensate_camera_motion", "extrapolates", "motion_update"]
 
 
+def _unclamped_centre(st: "SequenceState") -> np.ndarray:
+    """Where the target is taken to be: a lost target's place beyond the frame edge (``virtual_pos``), else the search centre."""
+    return st.virtual_pos if st.virtual_pos is not None else st.pos
+
+
 def _move_search_centre(st: "SequenceState", centre: np.ndarray) -> None:
     """Put the search centre at ``centre``, clamped to the image's margins; a lost target whose
     ``centre`` lies beyond them keeps that unclamped place (``virtual_pos``), else it is cleared."""
@@ -72,7 +77,7 @@ def expected_target(st: "SequenceState", cfg: TrackerConfig, img: np.ndarray) ->
     the frame (``virtual_pos``); with ``out_of_view_veto_needs_motion`` a frame without a motion
     estimate ends it for the rest of the loss.
     """
-    predicted_centre = (st.virtual_pos if st.virtual_pos is not None else st.pos).copy()
+    predicted_centre = _unclamped_centre(st).copy()
     if st.motion_estimator is not None:
         predicted_centre = compensate_camera_motion(st, img, predicted_centre)
     predicted_box = np.concatenate([predicted_centre - st.target_sz / 2.0, st.target_sz])
@@ -105,14 +110,12 @@ def extrapolates(st: "SequenceState", cfg: TrackerConfig) -> bool:
 def _start_loss_in_image(st: "SequenceState", cfg: TrackerConfig) -> None:
     """``lost_motion_model = "adaptive"``, the first lost frame: when the image's prediction (the target's
     own image velocity) missed the found target less than the ground's (the camera's motion alone),
-    this loss keeps the search region and the held box out of the camera's motion, starting with this
-    frame's shift."""
+    this loss keeps the search region (and so the held box) out of the camera's motion, starting with
+    this frame's shift."""
     if cfg.lost_motion_model != "adaptive" or st.vetoing or not st.image_miss < st.ground_miss:
         return
     st.loss_in_image = True
-    centre = st.virtual_pos if st.virtual_pos is not None else st.pos
-    _move_search_centre(st, centre - st.camera_shift)
-    st.held_box = output_box(st)
+    _move_search_centre(st, _unclamped_centre(st) - st.camera_shift)
 
 
 def _note_motion(st: "SequenceState", m: float, step: np.ndarray) -> None:
@@ -132,15 +135,13 @@ def motion_update(st: "SequenceState", cfg: TrackerConfig, flag: str, pos_before
     the search region along it (``lost_motion_model``) while the reported box stays the last one found."""
     if flag == "not_found":
         if st.held_box is None:
-            st.held_box = output_box(st)
             _start_loss_in_image(st, cfg)
+            st.held_box = output_box(st)
         st.lost_frames += 1
         if extrapolates(st, cfg):
-            if st.loss_in_image:
-                _move_search_centre(st, (st.virtual_pos if st.virtual_pos is not None else st.pos) + st.image_velocity)
-            elif cfg.lost_motion_model == "out_of_view":
+            if st.loss_in_image or cfg.lost_motion_model == "out_of_view":
                 # the target may be beyond the frame edge: its unclamped position is the one that moves
-                _move_search_centre(st, (st.virtual_pos if st.virtual_pos is not None else st.pos) + st.velocity)
+                _move_search_centre(st, _unclamped_centre(st) + (st.image_velocity if st.loss_in_image else st.velocity))
             else:
                 st.pos = clamp_position(st, st.pos + st.velocity)
         return st.held_box.copy()
