@@ -327,20 +327,16 @@ def load_model(spec: str, device: str = "cpu", **overrides: Any) -> tuple[str, "
     from ..track.tracker import load_tracker
 
     preset, sep, head = str(spec).partition("+")
-    head_path = None
-    if sep and Path(head).expanduser().exists():  # PRESET+HEAD: a trained head under a zoo preset
-        label, target = resolve_model_spec(preset)
-        head_path = resolve_model_spec(head)[1]
-        label = f"{label}+{_path_label(Path(head_path))}"
-    else:
-        label, target = resolve_model_spec(spec)
+    if not (sep and Path(head).expanduser().exists()):  # else PRESET+HEAD: a trained head under a zoo preset
+        preset, head = str(spec), None
+    label, target = resolve_model_spec(preset)
     try:
-        tracker = load_tracker(target, device, head=head_path, **overrides)
+        tracker = load_tracker(target, device, head=head, **overrides)
     except (ValueError, FileNotFoundError, RuntimeError, ConfigError) as exc:
         raise CalibrationError(f"model {spec!r}: {exc}") from None
     if tracker.head is None:
         raise CalibrationError(f"model {spec!r}: the tracker has no IoU head (use_iou_net=False?); nothing to calibrate")
-    return label, tracker
+    return (label if head is None else tracker.name), tracker  # the loader labels a preset's head (comet-lite0+ft)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -171,17 +171,10 @@ def resolve_tracker(
 
     name = Path(key).stem if looks_like_path(key) else key
     head_path = None
-    if head is not None:
-        from ..models.checkpoint import head_file
-        from ..track.loading import head_label
+    if head is not None:  # checked now, before any output is touched (the tracker's loader checks the same)
+        from ..track.loading import head_label, preset_head
 
-        if looks_like_path(model or key):
-            raise ValueError(f"{name_of.get('head', 'head')}: runs a head under a zoo model's preset; "
-                             f"{model or key!r} is a checkpoint path, not a zoo name")
-        try:
-            head_path = str(head_file(head))
-        except FileNotFoundError as exc:
-            raise FileNotFoundError(f"{name_of.get('head', 'head')}: {exc}") from None
+        head_path = str(preset_head(model or key, head, name_of.get("head", "head")))
         name = f"{name}+{head_label(head)}"
     name = re.sub(r"[^A-Za-z0-9_.+-]", "_", name) or "tracker"
     return name, TrackerSpec("comet", model or key, device, head=head_path)

@@ -37,6 +37,7 @@ __all__ = [
     "shared_backbone_runner",
     "head_test_stream",
     "head_label",
+    "preset_head",
 ]
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -155,6 +156,28 @@ def head_label(head: PathLike) -> str:
     return p.name or "head"
 
 
+def _names_checkpoint(name: str) -> bool:
+    """Whether a model ``name`` is a checkpoint path (a file, checkpoint or run folder), not a zoo name."""
+    from ..models import zoo
+
+    return zoo.looks_like_path(name) or (Path(name).expanduser().is_dir() and not zoo.is_model_name(name))
+
+
+def preset_head(model: str, head: PathLike, name: str = "head") -> Path:
+    """The head file that ``head`` names (a file, a checkpoint folder or a training run folder) to run under
+    zoo model ``model``'s preset; ``ValueError`` when ``model`` is a checkpoint path (it has no preset),
+    ``FileNotFoundError`` when ``head`` names nothing; messages open with ``name`` (the CLI: ``--head``)."""
+    from ..models.checkpoint import head_file
+
+    if _names_checkpoint(str(model)):
+        raise ValueError(f"{name}: runs another head under a zoo model's preset; {str(model)!r} is a checkpoint "
+                         f"path, not a zoo name (pass the checkpoint alone)")
+    try:
+        return head_file(head)
+    except FileNotFoundError as exc:
+        raise FileNotFoundError(f"{name}: {exc}") from None
+
+
 def _preset_card_layer(entry: Any) -> tuple[str, Mapping[str, Any]]:
     """The bundled head card's ``"tracker"`` table of zoo ``entry``, as a config layer for another head
     run under the entry's preset (``head=``): the per-frame size bounds are part of what the zoo name
@@ -188,25 +211,16 @@ def _resolve_files(name: str, want_head: bool, head: PathLike | None, backbone_w
     """Zoo entry (None for a checkpoint path), head file, its digest, backbone name and weights."""
     from ..models import zoo
 
-    if zoo.looks_like_path(name) or (Path(name).expanduser().is_dir() and not zoo.is_model_name(name)):
+    if head is not None:
+        head = preset_head(name, head)
+    if _names_checkpoint(name):
         from ..models.checkpoint import head_file
-
-        if head is not None:
-            raise ValueError(f"head: runs another head under a zoo model's preset; {name!r} is a checkpoint "
-                             f"path, not a zoo name (pass the checkpoint alone)")
 
         try:  # a head file, a checkpoint folder or a training run folder
             return None, head_file(name), None, None, None
         except FileNotFoundError as exc:
             raise FileNotFoundError(f"model: {exc}") from None
     entry = zoo.get_entry(name)
-    if head is not None:
-        from ..models.checkpoint import head_file
-
-        try:  # like a model path: a head file, a checkpoint folder or a training run folder
-            head = head_file(head)
-        except FileNotFoundError as exc:
-            raise FileNotFoundError(f"head: {exc}") from None
     if want_head or head is not None:
         resolved = zoo.resolve(name, head=head, backbone_weights=backbone_weights)
         return entry, resolved.head_path, resolved.head_sha256, entry.backbone, resolved.backbone_weights
