@@ -292,3 +292,27 @@ def test_a_sigterm_to_the_whole_process_group_stops_with_a_checkpoint(reference_
     ref, got = _weights(reference_run / "head.safetensors"), _weights(out / "head.safetensors")
     for k in ref:
         assert torch.equal(ref[k], got[k]), k
+
+
+def test_a_dead_worker_reported_before_the_stop_signal_still_stops_the_run():
+    """The race behind a group SIGTERM: torch reports the killed worker before this process's own
+    SIGTERM handler has run. The run waits for that signal (a real one here, sent by a timer) and
+    stops as asked; an error that is not a dead worker is not waited on."""
+    import threading
+    import time
+    from types import SimpleNamespace
+
+    from comet_tracker.train.stopping import StopRequest
+    from comet_tracker.train.trainer import _Run
+
+    with StopRequest() as stop:
+        run = SimpleNamespace(stop=stop)
+        threading.Timer(0.1, os.kill, (os.getpid(), signal.SIGTERM)).start()
+        worker = RuntimeError("DataLoader worker (pid 123) is killed by signal: Terminated. ")
+        assert _Run._stop_follows(run, worker, wait_s=10.0)
+        assert stop.signum == signal.SIGTERM
+    with StopRequest() as stop:
+        t0 = time.monotonic()
+        assert not _Run._stop_follows(SimpleNamespace(stop=stop), RuntimeError("training loss became nan"), wait_s=10.0)
+        assert not _Run._stop_follows(SimpleNamespace(stop=stop), EOFError(), wait_s=0.2)
+        assert time.monotonic() - t0 < 5.0 and stop.signum is None

@@ -463,15 +463,29 @@ class _Run:
 
         try:
             self._train_loop(total_steps, bar)
-        except (RuntimeError, ConnectionError, EOFError):
+        except (RuntimeError, ConnectionError, EOFError) as exc:
             # a worker killed by the signal shows up as torch's "worker exited", or, when it dies while
             # sending a batch, as a reset connection / closed pipe on the result queue
-            if self.stop.signum is None:
+            if self.stop.signum is None and not self._stop_follows(exc):
                 raise
             self._stop_after_dead_workers(bar)
         if bar is not None:
             bar.close()
         return self._finish()
+
+    def _stop_follows(self, exc: BaseException, wait_s: float = 1.0) -> bool:
+        """Whether a stop signal arrives within ``wait_s`` after a DataLoader worker died (``exc``).
+
+        A signal to the whole process group can kill a worker and have torch report it (from its
+        SIGCHLD handler, which may be running when the worker dies) before this process's own signal
+        handler has run: the run would then fail with the worker's error instead of stopping as asked.
+        The signal is on its way, and a sleep lets its handler run. Other errors are not waited on."""
+        if not (isinstance(exc, (ConnectionError, EOFError)) or "DataLoader worker" in str(exc)):
+            return False
+        deadline = time.monotonic() + wait_s
+        while self.stop.signum is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        return self.stop.signum is not None
 
     def _stop_after_dead_workers(self, bar: Any) -> None:
         """A stop signal that reached the DataLoader workers too (a SIGTERM to the whole process group,
