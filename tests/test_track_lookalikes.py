@@ -97,3 +97,24 @@ def test_a_lookalike_in_view_beside_the_target_is_refused_and_the_target_is_take
     back = [i + 1 for i in range(29, len(frames) - 1) if near(boxes[True][i], where[i + 1])]
     assert back and back[0] <= 32, back
     assert all(near(boxes[True][i], where[i + 1]) for i in range(back[0] - 1, len(frames) - 1))
+
+
+def test_the_kept_frame_is_one_the_final_state_calls_tracked_not_only_the_classifier():
+    """A tracker whose calibrated state says ``tracked`` keeps each frame it tracks confidently; with
+    ``state_tracked_above`` out of reach the state is never ``tracked`` (the classifier's flag still is,
+    as on a tracker drifted onto something else), so the first frame stays the kept one and only follows
+    the camera."""
+    from comet_tracker import load_tracker
+
+    frames, where = _clip(8)
+    kept = {}
+    for above in (0.8, 0.9999):
+        t = load_tracker("comet-lite0", seed=0, redetect_lookalike_check=True, state_tracked_above=above)
+        assert t.config.state_model == "calibrated"
+        t.initialize(frames[0], [100, 100, 14, 14])
+        states = [t.track(f).state for f in frames[1:]]
+        kept[above] = (states, t.state.last_seen.pos.copy())
+    states, pos = kept[0.8]
+    assert states[-1] == "tracked" and abs(pos[0] - (where[7][0] + 7)) < 3  # the last frame, at the target
+    states, pos = kept[0.9999]
+    assert "tracked" not in states and pos.tolist() == [107.0, 107.0]  # the first frame's centre

@@ -40,7 +40,8 @@ if TYPE_CHECKING:  # pragma: no cover
     from .sequence_state import SequenceState
     from .tracker import Tracker
 
-__all__ = ["LastSeen", "compose_motion", "invert_motion", "first_sight", "update_last_seen", "was_there_before"]
+__all__ = ["LastSeen", "compose_motion", "invert_motion", "first_sight", "follow_last_seen", "update_last_seen",
+           "was_there_before"]
 
 _IDENTITY = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
@@ -117,15 +118,21 @@ def first_sight(cfg: TrackerConfig, img: np.ndarray, pos: np.ndarray, target_sz:
     return seen
 
 
-def update_last_seen(st: "SequenceState", img: np.ndarray, confident: bool) -> None:
-    """After this frame's box is known: keep ``img`` if the target was ``confident``-ly tracked in it,
-    else carry the kept frame's mapping on by this frame's camera motion."""
-    if st.last_seen is None:
-        return
-    if confident:
-        st.last_seen.remember(img, st.pos, st.target_sz, st.target_scale)
-    else:
+def follow_last_seen(st: "SequenceState") -> None:
+    """Carry the kept frame's mapping on by this frame's camera motion (before re-detection looks back)."""
+    if st.last_seen is not None:
         st.last_seen.follow(st.camera_motion)
+
+
+def update_last_seen(st: "SequenceState", img: np.ndarray, confident: bool) -> None:
+    """At the end of a frame, after :func:`follow_last_seen`: keep ``img`` as the last frame where the
+    target was seen if it was ``confident``-ly tracked in it. The tracker's confidence is its final
+    state (the calibrated one, with ``state_model = "calibrated"``), not the classifier's flag alone: a
+    tracker that has drifted onto something else often keeps a confident flag while the state says
+    ``lost``, and keeping those frames would make the target itself, when re-detection finds it, look
+    like an object that stood beside the kept place, so it would be refused."""
+    if st.last_seen is not None and confident:
+        st.last_seen.remember(img, st.pos, st.target_sz, st.target_scale)
 
 
 def was_there_before(tracker: "Tracker", pos: np.ndarray, score: float) -> bool:

@@ -78,7 +78,7 @@ from .classifier import Localization, OnlineClassifier
 from .config import TrackerConfig, round_crop_size
 from .frame_evidence import calibrated_state, frame_evidence
 from .loading import backbone_runner, check_overrides, head_test_stream, load_model
-from .lookalikes import first_sight, update_last_seen
+from .lookalikes import first_sight, follow_last_seen, update_last_seen
 from .redetection import RECENT_TEMPLATE_EVERY, grey_patch, jump_to, redetect, search_step
 from .refine import RefineResult, jitter_boxes, refine_boxes
 from .scale_filter import filtered_size, make_scale_filter
@@ -131,6 +131,7 @@ class _Frame:
     score: float = 0.0  # the score reported
     state: str = ""  # the state reported
     redetected: bool = False  # re-detection moved the target this frame
+    found_confidently: bool = False  # the classifier's flag and peak say tracked (the look-alike check's kept frame)
 
     @property
     def flag(self) -> str:
@@ -416,6 +417,7 @@ class Tracker:
                 f.test_future.exception()
         self._report_box(f)  # 6. the reported box: lost handling and re-detection
         self._calibrated_state(f)  # 7. the state model's state and score
+        update_last_seen(self.state, f.img, f.found_confidently and f.state == "tracked")  # for the look-alike check
         out = TrackOutput(f.box, f.score, f.state)
         if self.config.debug:
             self.debug_info = {"frame": self.state.frame_num, "flag": f.flag, "localization": f.loc,
@@ -538,14 +540,16 @@ class Tracker:
         """Step 6: the box, score and state to report. A lost target's box is held while its search region
         moves on (``target_motion.motion_update``); after ``redetect_after`` lost frames (and once the
         out-of-view patience is over) the whole frame is searched (:mod:`.redetection`). A confidently
-        tracked frame is kept for the look-alike check and refreshes the recent template now and then."""
+        tracked frame refreshes the recent template now and then; whether it is kept for the look-alike
+        check waits for step 7's state (``lookalikes.update_last_seen``)."""
         cfg, st = self.config, self.state
         flag, loc = f.flag, f.loc
         f.score = float(loc.score) if math.isfinite(loc.score) else 0.0
         f.box = motion_update(st, cfg, flag, f.pos_before)
         f.state = STATE_OF_FLAG[flag]
         confident = f.state == "tracked" and f.score >= cfg.redetect_min_score and f.believed
-        update_last_seen(st, f.img, confident)  # before re-detection, whose look-alike check maps back
+        f.found_confidently = confident
+        follow_last_seen(st)  # before re-detection, whose look-alike check maps back
         if flag != "not_found":
             st.virtual_pos = None
         step = search_step(st.lost_frames - cfg.redetect_after, cfg.redetect_backoff_after, cfg.redetect_max_interval)
