@@ -417,7 +417,9 @@ class Tracker:
                 f.test_future.exception()
         self._report_box(f)  # 6. the reported box: lost handling and re-detection
         self._calibrated_state(f)  # 7. the state model's state and score
-        update_last_seen(self.state, f.img, f.found_confidently and f.state == "tracked")  # for the look-alike check
+        # the look-alike check's kept frame: tracked by the final state, and not a frame that jumped to a
+        # re-detected candidate (a look-alike taken so would make the target look like one)
+        update_last_seen(self.state, f.img, f.found_confidently and f.state == "tracked" and not f.redetected)
         out = TrackOutput(f.box, f.score, f.state)
         if self.config.debug:
             self.debug_info = {"frame": self.state.frame_num, "flag": f.flag, "localization": f.loc,
@@ -591,6 +593,7 @@ class Tracker:
                 found = redetect(self, f.img, step=step, reach=reach, min_score=floor)  # its ring walk goes on
             if found is not None:
                 st.disbelieved = 0
+                f.redetected = True
                 c_score = jump_to(self, found)
                 f.box = output_box(st)
                 st.last_score = c_score
