@@ -131,7 +131,9 @@ class _Frame:
     score: float = 0.0  # the score reported
     state: str = ""  # the state reported
     redetected: bool = False  # re-detection moved the target this frame
-    found_confidently: bool = False  # the classifier's flag and peak say tracked (the look-alike check's kept frame)
+    # the classifier's flag and peak say tracked and the state model lets the frame be learnt from (step 6);
+    # with step 7's final state, whether the look-alike check keeps this frame
+    found_confidently: bool = False
 
     @property
     def flag(self) -> str:
