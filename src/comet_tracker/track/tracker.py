@@ -131,8 +131,7 @@ class _Frame:
     score: float = 0.0  # the score reported
     state: str = ""  # the state reported
     redetected: bool = False  # re-detection moved the target this frame
-    # the classifier's flag and peak say tracked and the state model lets the frame be learnt from (step 6);
-    # with step 7's final state, whether the look-alike check keeps this frame
+    # step 6: flag and peak say tracked, and the frame may be learnt from; with step 7's state: kept as last seen
     found_confidently: bool = False
 
     @property
