@@ -99,7 +99,7 @@ _R50_BACKBONE_HINT = (
 
 def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, state_file: Optional[str] = None,
                  ring_tiles: int = 0, scale_filter_weight: float = 0.0, aspect_weight: float = 0.0,
-                 refinement_boxes: int = 10, state_reach: float = 0.0) -> ZooEntry:
+                 refinement_boxes: int = 10, state_reach: float = 0.0, colour_tiles: int = 0) -> ZooEntry:
     """A preset of the bundled comet-lite0 head: its tracker settings differ, the file is the same.
 
     Beyond the paper, for drone video (README "Drone video"): camera-motion compensation and
@@ -109,7 +109,9 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
     frame (``out_of_view_veto_grace``; both chosen on the five held-out training videos with
     ``out_of_view=20``), ``ring_tiles`` re-detection tiles
     around the lost position per lost frame (chosen on the five held-out training videos with
-    ``occlusion=20``), the online scale filter blended in with ``scale_filter_weight`` (0: off; chosen
+    ``occlusion=20``), ``colour_tiles`` re-detection places per lost frame from the target's colour
+    model (``redetect_colour_tiles``; chosen on the same five videos and the six generated clips),
+    the online scale filter blended in with ``scale_filter_weight`` (0: off; chosen
     on those five videos and the six generated clips) with the aspect filter's share ``aspect_weight``
     (``scale_filter_aspect_weight``; chosen on the same two sets), and the calibrated lost state of
     ``state_file``; with ``state_reach`` > 0, a re-detection also started by that state
@@ -144,6 +146,7 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
             "min_image_sample_size": float(crop) ** 2, "max_image_sample_size": float(crop) ** 2,
             "search_area_scale": 5.0 * crop / 288.0, "box_refinement_iter": int(refinement_steps),
             "num_init_random_boxes": int(refinement_boxes) - 1, "redetect_ring_tiles": int(ring_tiles),
+            "redetect_colour_tiles": int(colour_tiles),
             "redetect_backoff_after": 30,
             **scale, **on_state,
         },
@@ -158,7 +161,7 @@ ZOO: dict[str, ZooEntry] = {
             "comet-lite0",
             "COMET (MSAF + BAM + IoU/CLE heads) on EfficientNet-Lite0; the default, laptop-CPU model",
             crop=192, refinement_steps=2, state_file="comet-lite0.state.json", ring_tiles=2, scale_filter_weight=0.5,
-            aspect_weight=0.25, refinement_boxes=6, state_reach=1.5,
+            aspect_weight=0.25, refinement_boxes=6, state_reach=1.5, colour_tiles=2,
         ),
         _comet_lite0(
             "comet-lite0-fast",

@@ -134,6 +134,11 @@ class ExtensionsConfig:
             least ``redetect_min_iou`` for the target's box there (look-alikes abound in aerial
             video); the tracker then jumps to it and reports ``uncertain`` for that frame.
             ``False`` is the paper's behaviour (a local search only).
+        redetect_colour_tiles: re-detection also tries this many places per lost frame where the
+            target's colour model (:mod:`comet_tracker.track.colour_model`: a histogram of the target's
+            box against the frame's) finds a compact blob of the target's colours, confirmed as a
+            template place is (0: off). It finds a target whose shape changed while it was hidden,
+            which the grey template search misses; each place costs one backbone pass.
         redetect_min_agreement: a confirmed re-detection candidate must also correlate (normalised
             cross-correlation of its grey box) with the first frame's or the latest confidently tracked
             template at least this much (0 or below: no such check).
@@ -243,6 +248,7 @@ class ExtensionsConfig:
     redetect_tiles_per_frame: int = 2
     redetect_ring_tiles: int = 0
     redetect_ring_min_score: float = 0.45
+    redetect_colour_tiles: int = 0
     redetect_min_score: float = 0.35
     redetect_min_iou: float = 0.6
     redetect_min_agreement: float = 0.0
@@ -278,7 +284,7 @@ class ExtensionsConfig:
         for name, minimum in (("max_extrapolation_frames", 0), ("cmc_max_side", 32), ("cmc_max_corners", 4),
                               ("cmc_min_inliers", 3), ("redetect_after", 1), ("out_of_view_patience", 0),
                               ("out_of_view_veto_grace", 0), ("redetect_tiles_per_frame", 1), ("redetect_ring_tiles", 0),
-                              ("redetect_backoff_after", 0), ("redetect_max_interval", 1)):
+                              ("redetect_colour_tiles", 0), ("redetect_backoff_after", 0), ("redetect_max_interval", 1)):
             _count(name, getattr(self, name), minimum=minimum)
         if not (math.isfinite(float(self.redetect_lookalike_radius)) and self.redetect_lookalike_radius > 0):
             raise ConfigError(f"redetect_lookalike_radius: expected a positive number, got {self.redetect_lookalike_radius!r}")

@@ -11,6 +11,10 @@ reach of the current position) the tracker calls :func:`redetect`, on every such
   confidently tracked look (refreshed every ``RECENT_TEMPLATE_EVERY`` tracked frames). It costs
   milliseconds, where classifier tiles at the target's magnification would take hundreds of backbone
   passes for a small target;
+* colour (``redetect_colour_tiles`` places per lost frame, off by default;
+  :mod:`comet_tracker.track.colour_model`): the places whose colours are more typical of the target
+  than of the frame, which the grey template misses when the target's shape has changed while it
+  was hidden;
 * near (:func:`ring_candidates`, ``redetect_ring_tiles`` per lost frame, off by default): search
   regions tiled around the lost position, nearest ring first, a few more each lost frame, growing
   ring by ring to the whole frame. The template search misses a target whose look has changed while
@@ -42,6 +46,8 @@ import numpy as np
 from ..geometry import CropTransform, sample_crop
 from .box_update import predicted_iou
 from .boxes import clamp_position
+from .colour_model import ColourModel
+from .config import TrackerConfig
 from .lookalikes import was_there_before
 from .redetect_verifier import Candidate, candidate_features, grey_patch, verifier_probability
 from .state_model import patch_correlation
@@ -51,7 +57,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from .tracker import Tracker
 
 __all__ = ["RECENT_TEMPLATE_EVERY", "COARSE_TEMPLATE_SIDE", "Found", "grey_patch", "template_candidates",
-           "ring_offsets", "ring_candidates", "search_step", "template_agreement", "redetect", "jump_to"]
+           "first_colour_model", "refresh_looks", "colour_candidates", "ring_offsets", "ring_candidates", "search_step", "template_agreement", "redetect", "jump_to"]
 
 RECENT_TEMPLATE_EVERY = 10  # frames between refreshes of the re-detection's recent template
 COARSE_TEMPLATE_SIDE = 6.0  # px: the re-detection's coarse search runs at the scale that gives the template this short side
@@ -109,6 +115,34 @@ def template_candidates(img: np.ndarray, st: "SequenceState", tiles: int, reach:
         if len(chosen) == tiles:
             break
     return chosen
+
+
+def first_colour_model(cfg: TrackerConfig, img: np.ndarray, box: np.ndarray) -> Optional[ColourModel]:
+    """The colour model of the first frame's target, when re-detection proposes colour places
+    (``redetect_colour_tiles``); else None."""
+    return ColourModel.from_box(img, box) if cfg.redetection and cfg.redetect_colour_tiles > 0 else None
+
+
+def refresh_looks(st: "SequenceState", img: np.ndarray, box: np.ndarray) -> None:
+    """A confidently tracked frame (every ``RECENT_TEMPLATE_EVERY``-th): its box becomes the recent
+    template and is blended into the colour model."""
+    st.recent_template = grey_patch(img, box)
+    if st.colour_model is not None:
+        st.colour_model.update(img, box)
+
+
+def colour_candidates(img: np.ndarray, st: "SequenceState", tiles: int, taken: list[np.ndarray],
+                      reach: Optional[float] = None) -> list[np.ndarray]:
+    """Up to ``tiles`` places ``(x, y)`` (image px) the colour model proposes: away from the lost
+    position (which the normal pass searches every frame) and from the places already ``taken`` by
+    the template search, a quarter of the search side apart, as :func:`template_candidates`."""
+    if st.colour_model is None or tiles <= 0:
+        return []
+    side = float(st.crop_size * st.target_scale)
+    found = st.colour_model.candidates(img, tuple(st.target_sz), st.pos, tiles + len(taken), side / 4.0,
+                                       side / 4.0, reach)
+    fresh = [c for c in found if all(np.hypot(*(c - o)) > side / 4.0 for o in taken)]
+    return fresh[:tiles]
 
 
 def ring_offsets(rings: int) -> list[tuple[int, int]]:
@@ -207,7 +241,11 @@ def redetect(tracker: "Tracker", img: np.ndarray, step: Optional[int] = None, re
     # (centre, the classifier score it needs, ring tile or not): a ring tile has no template evidence, so its
     # classifier confirmation is the stricter redetect_ring_min_score
     floor = -math.inf if min_score is None else float(min_score)
-    chosen = [(c, max(cfg.redetect_min_score, floor), False) for c in template_candidates(img, st, cfg.redetect_tiles_per_frame, reach)]
+    places = template_candidates(img, st, cfg.redetect_tiles_per_frame, reach)
+    chosen = [(c, max(cfg.redetect_min_score, floor), False) for c in places]
+    # a colour place has no pixel-level evidence either: it needs the ring tiles' stricter score
+    strict = max(cfg.redetect_min_score, cfg.redetect_ring_min_score, floor)
+    chosen += [(c, strict, False) for c in colour_candidates(img, st, cfg.redetect_colour_tiles, places, reach)]
     chosen += [(c, max(cfg.redetect_min_score, cfg.redetect_ring_min_score, floor), True)
                for c in ring_candidates(st, cfg.redetect_ring_tiles, cfg.redetect_after, step, reach)]
     clf = st.classifier

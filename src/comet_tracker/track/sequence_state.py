@@ -19,6 +19,7 @@ from ..data.sequence import to_rgb
 from ..geometry import CropTransform
 from .camera_motion import CameraMotionEstimator, MotionEstimate
 from .classifier import OnlineClassifier
+from .colour_model import ColourModel
 from .lookalikes import LastSeen
 from .scale_filter import SizeFilter
 from .state_model import StateEvidence
@@ -75,6 +76,7 @@ class SequenceState:
     modulation: Any = None  # the head's reference modulation (R = 1, the first frame)
     box_head: Any = None  # the closed-form refinement predictor for this modulation, or None (autograd)
     recent_template: Optional[np.ndarray] = None  # the latest confidently tracked look of the target
+    colour_model: Optional[ColourModel] = None  # the target's colours (redetect_colour_tiles)
     camera_motion: Optional[MotionEstimate] = None  # the last frame's accepted camera-motion estimate
     virtual_pos: Optional[np.ndarray] = None  # a lost target's position beyond the frame edge
     state_features: Optional[np.ndarray] = None  # the last frame's STATE_FEATURES (None before frame 2)

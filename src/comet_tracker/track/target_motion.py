@@ -22,14 +22,25 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .boxes import clamp_position, clamp_to_image, output_box
-from .camera_motion import apply_motion
+from .camera_motion import CameraMotionEstimator, apply_motion
 from .config import TrackerConfig
 from .state_model import outside_share
 
 if TYPE_CHECKING:  # pragma: no cover
     from .sequence_state import SequenceState
 
-__all__ = ["expected_target", "compensate_camera_motion", "extrapolates", "motion_update"]
+__all__ = ["camera_motion_estimator", "expected_target", "compensate_camera_motion", "extrapolates", "motion_update"]
+
+
+def camera_motion_estimator(cfg: TrackerConfig, img: np.ndarray) -> "CameraMotionEstimator | None":
+    """A sequence's camera-motion estimator, started on its first frame ``img`` (None without
+    ``camera_motion_compensation``)."""
+    if not cfg.camera_motion_compensation:
+        return None
+    estimator = CameraMotionEstimator(max_side=cfg.cmc_max_side, max_corners=cfg.cmc_max_corners,
+                                      min_inliers=cfg.cmc_min_inliers)
+    estimator.reset(img)
+    return estimator
 
 
 def _unclamped_centre(st: "SequenceState") -> np.ndarray:

@@ -73,19 +73,19 @@ from ..protocol import TrackOutput
 from .augmentation import augmented_crops
 from .box_update import predicted_iou, refine_kwargs, safeguarded_size, size_change_pays
 from .boxes import MIN_INIT_SIZE, clamp_position, clamp_to_image, init_box_in_image, output_box
-from .camera_motion import CameraMotionEstimator
 from .classifier import Localization, OnlineClassifier
 from .config import TrackerConfig, round_crop_size
 from .frame_evidence import calibrated_state, frame_evidence
 from .loading import backbone_runner, check_overrides, head_test_stream, load_model
 from .lookalikes import first_sight, follow_last_seen, update_last_seen
-from .redetection import RECENT_TEMPLATE_EVERY, grey_patch, jump_to, redetect, search_step
+from .redetection import (RECENT_TEMPLATE_EVERY, first_colour_model, grey_patch, jump_to, redetect, refresh_looks,
+                          search_step)
 from .refine import RefineResult, jitter_boxes, refine_boxes
 from .scale_filter import filtered_size, make_scale_filter
 from .scheduling import StageScheduler, UpdateArgs, call_threads, default_backbone_threads, torch_threads
 from .sequence_state import SequenceState, checked_frame, rgb_frame
 from .state_model import StateEvidence, state_probability
-from .target_motion import expected_target, motion_update
+from .target_motion import camera_motion_estimator, expected_target, motion_update
 from .timing import StageTimings
 
 __all__ = [
@@ -329,11 +329,7 @@ class Tracker:
         cfg = self.config
         first_patch = grey_patch(img, box)
         evidence = StateEvidence(first_area=float(box[2] * box[3]), first_patch=first_patch)
-        estimator = None
-        if cfg.camera_motion_compensation:
-            estimator = CameraMotionEstimator(
-                max_side=cfg.cmc_max_side, max_corners=cfg.cmc_max_corners, min_inliers=cfg.cmc_min_inliers)
-            estimator.reset(img)
+        estimator = camera_motion_estimator(cfg, img)
         pos = np.array([box[0] + box[2] / 2.0, box[1] + box[3] / 2.0])
         target_sz = np.array([box[2], box[3]], dtype=np.float64)
         search_area = float(np.prod(target_sz * cfg.search_area_scale))
@@ -356,6 +352,7 @@ class Tracker:
             base_target_sz=base_target_sz, crop_size=crop_size, min_scale_factor=min_scale_factor,
             max_scale_factor=max_scale_factor, state_evidence=evidence,
             redetect_template=first_patch if cfg.redetection else None, motion_estimator=estimator,
+            colour_model=first_colour_model(cfg, img, box),
             last_seen=first_sight(cfg, img, pos, target_sz, target_scale),
             scale_filter=make_scale_filter(cfg, img, pos, target_sz))
 
@@ -565,7 +562,7 @@ class Tracker:
                 f.box, f.state = output_box(st), "uncertain"
                 f.redetected = True
         elif cfg.redetection and confident and st.frame_num % RECENT_TEMPLATE_EVERY == 0:
-            st.recent_template = grey_patch(f.img, f.box)
+            refresh_looks(st, f.img, f.box)
         st.last_score = f.score
         if flag == "not_found":
             # after the loss bookkeeping and any re-detection jump (the box and lost count are this frame's)
