@@ -139,3 +139,38 @@ def test_config_checks_the_tile_count():
     assert TrackerConfig(redetect_colour_tiles=2).extensions.redetect_colour_tiles == 2
     with pytest.raises(ConfigError, match="redetect_colour_tiles"):
         TrackerConfig(redetect_colour_tiles=-1)
+
+
+def test_the_tracker_asks_the_colour_model_on_lost_frames(monkeypatch):
+    """The zoo model builds the colour model at initialize, and its re-detection asks it for two places
+    on every searched lost frame (the real model and search; only a recorder wraps the call)."""
+    from comet_tracker.track import redetection
+    from comet_tracker.track.tracker import load_tracker
+
+    calls: list[tuple[int, int]] = []
+    real = redetection.colour_candidates
+
+    def recorded(img, st, tiles, taken, reach=None):
+        out = real(img, st, tiles, taken, reach)
+        calls.append((tiles, len(out)))
+        return out
+
+    monkeypatch.setattr(redetection, "colour_candidates", recorded)
+    tracker = load_tracker("comet-lite0", "cpu", seed=0)
+    assert tracker.config.redetect_colour_tiles == 2
+    first = _frame(0)
+    _paint(first, (300, 170, 14, 10), RED)
+    tracker.initialize(first, [300, 170, 14, 10])
+    assert tracker.state.colour_model is not None
+    for t in range(1, 4):  # tracked frames: the colour model is not asked
+        img = _frame(t)
+        _paint(img, (300 + 2 * t, 170, 14, 10), RED)
+        tracker.track(img)
+    assert calls == []
+    for t in range(4, 16):  # the target is gone: lost, then searched for
+        img = _frame(t)
+        _paint(img, (560, 300, 10, 14), RED)  # elsewhere, turned: the colour model's place
+        tracker.track(img)
+    assert tracker.state.lost_frames > 0 or calls, "the tracker never lost the vanished target"
+    assert calls and all(tiles == 2 for tiles, _ in calls)
+    assert any(n > 0 for _, n in calls)  # the red blob far away is proposed
