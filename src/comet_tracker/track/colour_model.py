@@ -29,7 +29,7 @@ from typing import Optional
 import cv2
 import numpy as np
 
-__all__ = ["BINS", "UPDATE_RATE", "WORKING_SIDE", "MAX_WORKING_PIXELS", "ColourModel", "downscale"]
+__all__ = ["BINS", "UPDATE_RATE", "WORKING_SIDE", "MAX_WORKING_PIXELS", "ColourModel", "box_pixels", "downscale"]
 
 BINS = 16  # levels per RGB channel (16 x 16 x 16 colours)
 UPDATE_RATE = 0.2  # weight of a newer confident look in the target's histogram
@@ -51,12 +51,13 @@ def _histogram(index: np.ndarray) -> np.ndarray:
     return h / total if total > 0 else np.full(BINS ** 3, 1.0 / BINS ** 3)
 
 
-def _box_pixels(img: np.ndarray, box: np.ndarray) -> Optional[np.ndarray]:
-    """The pixels of ``box`` (xywh) inside ``img``, or None when fewer than 2 x 2 remain."""
+def box_pixels(img: np.ndarray, box: np.ndarray, min_side: int = 2) -> Optional[np.ndarray]:
+    """The pixels of ``box`` (xywh, whole pixels outward) inside ``img``, or None when fewer than
+    ``min_side x min_side`` remain."""
     H, W = img.shape[:2]
     x0, y0 = int(math.floor(max(box[0], 0))), int(math.floor(max(box[1], 0)))
     x1, y1 = int(math.ceil(min(box[0] + box[2], W))), int(math.ceil(min(box[1] + box[3], H)))
-    if x1 - x0 < 2 or y1 - y0 < 2:
+    if x1 - x0 < min_side or y1 - y0 < min_side:
         return None
     return img[y0:y1, x0:x1]
 
@@ -81,12 +82,12 @@ class ColourModel:
     @classmethod
     def from_box(cls, img: np.ndarray, box: np.ndarray) -> Optional["ColourModel"]:
         """The model of the target in ``box`` (xywh) of the RGB frame ``img``; None when the box has too few pixels."""
-        pixels = _box_pixels(img, box)
+        pixels = box_pixels(img, box)
         return None if pixels is None else cls(_histogram(_colour_index(pixels)))
 
     def update(self, img: np.ndarray, box: np.ndarray, rate: float = UPDATE_RATE) -> None:
         """Blend a confidently tracked look (``box`` of ``img``) into the target's histogram."""
-        pixels = _box_pixels(img, box)
+        pixels = box_pixels(img, box)
         if pixels is not None:
             self.target_hist = (1.0 - rate) * self.target_hist + rate * _histogram(_colour_index(pixels))
 

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any, Optional, Sequence as Seq
 import cv2
 import numpy as np
 
+from .colour_model import box_pixels
 from .state_model import read_fitted_file, state_probability
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -64,12 +65,8 @@ class Candidate:
 
 def grey_patch(img: np.ndarray, box: np.ndarray) -> Optional[np.ndarray]:
     """The grey pixels of ``box`` (xywh) inside ``img``, or None when fewer than 3 x 3 remain."""
-    H, W = img.shape[:2]
-    x0, y0 = int(math.floor(max(box[0], 0))), int(math.floor(max(box[1], 0)))
-    x1, y1 = int(math.ceil(min(box[0] + box[2], W))), int(math.ceil(min(box[1] + box[3], H)))
-    if x1 - x0 < 3 or y1 - y0 < 3:
-        return None
-    return cv2.cvtColor(np.ascontiguousarray(img[y0:y1, x0:x1]), cv2.COLOR_RGB2GRAY)
+    pixels = box_pixels(img, box, min_side=3)
+    return None if pixels is None else cv2.cvtColor(np.ascontiguousarray(pixels), cv2.COLOR_RGB2GRAY)
 
 
 def shifted_agreement(img: np.ndarray, centre: np.ndarray, size: np.ndarray, template: Optional[np.ndarray]) -> Optional[float]:
