@@ -139,6 +139,11 @@ def test_config_checks_the_tile_count():
     assert TrackerConfig(redetect_colour_tiles=2).extensions.redetect_colour_tiles == 2
     with pytest.raises(ConfigError, match="redetect_colour_tiles"):
         TrackerConfig(redetect_colour_tiles=-1)
+    from comet_tracker.models.zoo import ZOO
+
+    # both zoo presets search colour places (their cards have the measurements); the paper's trackers do not
+    assert ZOO["comet-lite0"].tracker["redetect_colour_tiles"] == ZOO["comet-lite0-fast"].tracker["redetect_colour_tiles"] == 2
+    assert "redetect_colour_tiles" not in ZOO["atom-lite0"].tracker
 
 
 def test_the_tracker_asks_the_colour_model_on_lost_frames(monkeypatch):

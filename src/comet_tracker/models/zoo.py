@@ -168,7 +168,7 @@ ZOO: dict[str, ZooEntry] = {
             "comet-lite0's head with a 128x128 search crop and one refinement step, for slower CPUs "
             "(card: weights/comet-lite0-fast.md)",
             crop=128, refinement_steps=1, state_file="comet-lite0-fast.state.json", scale_filter_weight=0.5,
-            refinement_boxes=6,
+            refinement_boxes=6, colour_tiles=2,
         ),
         ZooEntry(
             name="atom-lite0",
