@@ -57,7 +57,8 @@ if TYPE_CHECKING:  # pragma: no cover
     from .tracker import Tracker
 
 __all__ = ["RECENT_TEMPLATE_EVERY", "COARSE_TEMPLATE_SIDE", "Found", "grey_patch", "template_candidates",
-           "first_colour_model", "refresh_looks", "colour_candidates", "ring_offsets", "ring_candidates", "search_step", "template_agreement", "redetect", "jump_to"]
+           "first_colour_model", "refresh_looks", "colour_candidates", "ring_offsets", "ring_candidates",
+           "search_step", "template_agreement", "redetect", "jump_to"]
 
 RECENT_TEMPLATE_EVERY = 10  # frames between refreshes of the re-detection's recent template
 COARSE_TEMPLATE_SIDE = 6.0  # px: the re-detection's coarse search runs at the scale that gives the template this short side
@@ -222,8 +223,9 @@ def redetect(tracker: "Tracker", img: np.ndarray, step: Optional[int] = None, re
              min_score: Optional[float] = None) -> Optional[Found]:
     """Coarse-to-fine search of the whole frame ``img`` for ``tracker``'s lost target (module docstring).
 
-    Each candidate (template peak or ring tile) gets a search crop through the tracker's backbone and
-    online classifier (score at least ``redetect_min_score``, for a ring tile ``redetect_ring_min_score``) and, when there is a head, Algorithm 2 from the candidate
+    Each candidate (template peak, colour place or ring tile) gets a search crop through the tracker's
+    backbone and online classifier (score at least ``redetect_min_score``, for a colour place or a ring
+    tile ``redetect_ring_min_score``) and, when there is a head, Algorithm 2 from the candidate
     (the target may have changed size while hidden), whose fitted box must have a predicted IoU of at
     least ``redetect_min_iou``. Returns the best confirmed ``(position, classifier score, size)`` (with
     ``redetect_lookalike_check``, the best one that was not a look-alike beside the target), or
@@ -238,16 +240,14 @@ def redetect(tracker: "Tracker", img: np.ndarray, step: Optional[int] = None, re
     if st.redetect_template is None:
         return None
     side = float(st.crop_size * st.target_scale)
-    # (centre, the classifier score it needs, ring tile or not): a ring tile has no template evidence, so its
-    # classifier confirmation is the stricter redetect_ring_min_score
+    # (centre, the classifier score it needs, ring tile or not): a colour place or a ring tile has no
+    # pixel-level template evidence, so its classifier confirmation is the stricter redetect_ring_min_score
     floor = -math.inf if min_score is None else float(min_score)
+    strict = max(cfg.redetect_min_score, cfg.redetect_ring_min_score, floor)
     places = template_candidates(img, st, cfg.redetect_tiles_per_frame, reach)
     chosen = [(c, max(cfg.redetect_min_score, floor), False) for c in places]
-    # a colour place has no pixel-level evidence either: it needs the ring tiles' stricter score
-    strict = max(cfg.redetect_min_score, cfg.redetect_ring_min_score, floor)
     chosen += [(c, strict, False) for c in colour_candidates(img, st, cfg.redetect_colour_tiles, places, reach)]
-    chosen += [(c, max(cfg.redetect_min_score, cfg.redetect_ring_min_score, floor), True)
-               for c in ring_candidates(st, cfg.redetect_ring_tiles, cfg.redetect_after, step, reach)]
+    chosen += [(c, strict, True) for c in ring_candidates(st, cfg.redetect_ring_tiles, cfg.redetect_after, step, reach)]
     clf = st.classifier
     weights = tuple(cfg.redetect_verifier_weights)
     log = st.candidate_log
