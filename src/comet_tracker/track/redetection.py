@@ -83,13 +83,16 @@ def template_candidates(img: np.ndarray, st: "SequenceState", tiles: int, reach:
     if st.recent_template is not None:
         jobs.append((st.recent_template, st.recent_template.shape[::-1]))
     grey = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    smalls: dict[float, np.ndarray] = {1.0: grey}  # the frame at each working scale, resized once per call
     peaks: list[tuple[float, np.ndarray]] = []
     for tmpl, (w, h) in jobs:
         if w >= W or h >= H:
             continue
         # a working scale at which the template's short side is COARSE_TEMPLATE_SIDE px (never above full size)
         sc = min(1.0, max(0.25, COARSE_TEMPLATE_SIDE / min(w, h)))
-        small = grey if sc == 1.0 else cv2.resize(grey, (max(1, round(W * sc)), max(1, round(H * sc))), interpolation=cv2.INTER_AREA)
+        if sc not in smalls:  # templates of one size share it (the first look and a recent one, often)
+            smalls[sc] = cv2.resize(grey, (max(1, round(W * sc)), max(1, round(H * sc))), interpolation=cv2.INTER_AREA)
+        small = smalls[sc]
         tw, th = max(3, round(w * sc)), max(3, round(h * sc))
         if tw >= small.shape[1] or th >= small.shape[0]:
             continue
