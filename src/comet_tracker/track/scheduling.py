@@ -58,8 +58,8 @@ def opencv_threads(n: Optional[int]) -> AbstractContextManager[None]:
     search crop, the scale filter's patches, re-detection's template search) is on small images, and
     the other core is busy with the tracker's own worker: a second OpenCV thread cost the camera-motion
     estimate ~0.8 ms more CPU per frame for ~0.2 ms less wall time, and the whole frame ~14 % more CPU
-    (README "Speed": ``benchmarks/tracker_ab.py ... base opencv_threads=2``). Results do not depend
-    on the thread count."""
+    (``benchmarks/tracker_ab.py ... base opencv_threads=2``; docs/measurements.md, *Record: Speed*).
+    Results do not depend on the thread count."""
     import cv2
 
     return _holding(cv2.getNumThreads, cv2.setNumThreads, n)
