@@ -68,7 +68,7 @@ def test_no_candidates_when_no_place_has_the_targets_colours():
     # the background's own colours are as frequent in the frame as anywhere: no blob stands out by much
     S, _ = model.score_map(_frame(3), (12.0, 8.0))
     assert S.max() < 0.2
-    assert len(found) <= 3
+    assert found == []  # no place scores above 0, so none is proposed
 
 
 def test_update_blends_a_newer_look_into_the_histogram():
