@@ -137,8 +137,9 @@ class ExtensionsConfig:
         redetect_colour_tiles: re-detection also tries this many places per lost frame where the
             target's colour model (:mod:`comet_tracker.track.colour_model`: a histogram of the target's
             box against the frame's) finds a compact blob of the target's colours, confirmed as a
-            ring tile is, with ``redetect_ring_min_score`` (0: off). It finds a target whose shape changed while it was hidden,
-            which the grey template search misses; each place costs one backbone pass.
+            ring tile is, with ``redetect_ring_min_score`` (0: off). It finds a target whose shape
+            changed while it was hidden, which the grey template search misses; each place costs one
+            backbone pass.
         redetect_min_agreement: a confirmed re-detection candidate must also correlate (normalised
             cross-correlation of its grey box) with the first frame's or the latest confidently tracked
             template at least this much (0 or below: no such check).
