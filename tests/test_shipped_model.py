@@ -90,9 +90,12 @@ def test_shipped_model_carries_its_tracker_settings_and_overrides_win():
     by_name, by_path = load_tracker("comet-lite0"), load_tracker(str(HEAD))
     for t in (by_name, by_path):
         assert (t.config.max_scale_change, t.config.max_aspect_change) == (1.05, 1.1)
-        assert t.config.lost_motion_model == "none"  # the paper's occlusion behaviour
     # the zoo entry's drone-video settings come with the name; the head file alone keeps the paper's
     assert by_name.config.out_of_view_veto and not by_path.config.out_of_view_veto
+    # a loss after a camera that followed its target stays in the image (zoo); the file alone keeps
+    # the paper's occlusion behaviour
+    assert (by_name.config.lost_motion_model, by_name.config.adaptive_miss_ratio) == ("adaptive", 0.5)
+    assert by_path.config.lost_motion_model == "none"
     assert (by_name.config.scale_filter, by_name.config.scale_filter_weight) == ("dsst", 0.5)
     assert by_name.config.scale_filter_aspect_weight == 0.25  # the aspect filter too (last section of the card)
     # the state-started re-detection, near the current place and only for a higher-scoring candidate

@@ -252,3 +252,41 @@ def test_the_adaptive_model_keeps_a_target_the_camera_follows_in_the_image(follo
     assert st.loss_in_image is follows
     motion_update(st, cfg, "normal", st.pos.copy())  # found again: the next loss chooses anew
     assert not st.loss_in_image
+
+
+@pytest.mark.parametrize("ratio", [1.0, 0.5])
+def test_the_adaptive_model_takes_the_image_only_when_it_missed_far_less(ratio):
+    """``adaptive_miss_ratio``: a target that the camera half follows, and that moves unevenly, leaves
+    the two predictions missing by comparable amounts (image 4 px, ground 7 px a frame here).
+    Whichever missed less (ratio 1) takes the image's; a ratio of 0.5 asks for more than that, so the
+    loss keeps the ground's (the camera's motion, as ``"none"``)."""
+    from comet_tracker.track.target_motion import expected_target, motion_update
+
+    img = np.zeros((360, 640, 3), np.uint8)
+    cfg = TrackerConfig(camera_motion_compensation=True, lost_motion_model="adaptive", velocity_momentum=0.5,
+                        adaptive_miss_ratio=ratio)
+    st = _lost_state((400.0, 180.0), (0.0, 0.0))
+    # the ground moves -20 px a frame in the image, the target -17 or -11 px in turn: its steps over
+    # the ground are 3 and 9 px (the ground's misses), and they differ from its image velocity by 4
+    for k in range(12):
+        st.motion_estimator = _Motion((-20.0, 0.0))
+        centre = st.pos.copy()
+        expected_target(st, cfg, img)
+        pos_before = st.pos.copy()
+        st.pos = centre + np.array([-14.0 + (3.0 if k % 2 else -3.0), 0.0])
+        motion_update(st, cfg, "normal", pos_before)
+    np.testing.assert_allclose((st.image_miss, st.ground_miss), (4.0, 7.0), atol=0.01)
+    st.motion_estimator = _Motion((-20.0, 0.0))
+    start = st.pos.copy()
+    expected_target(st, cfg, img)
+    motion_update(st, cfg, "not_found", st.pos.copy())
+    assert st.loss_in_image is (ratio == 1.0)
+    if ratio == 0.5:  # the ground's prediction: the region moved with the camera
+        np.testing.assert_allclose(st.pos, start + np.array([-20.0, 0.0]), atol=0.01)
+
+
+def test_adaptive_miss_ratio_is_checked():
+    with pytest.raises(ConfigError, match="adaptive_miss_ratio"):
+        TrackerConfig(adaptive_miss_ratio=0.0)
+    with pytest.raises(ConfigError, match="adaptive_miss_ratio"):
+        TrackerConfig(adaptive_miss_ratio=1.5)

@@ -119,7 +119,11 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
     taken only when its candidate outscores the current place (``redetect_on_state_margin = 0``;
     neutral on the held-out videos and clips, decided by ``real/``: the card). A re-detection search
     thins out after 30 frames (``redetect_backoff_after``; the same boxes on the held-out sets, a
-    cost bound for a target that has left for good). For speed (README "Speed"):
+    cost bound for a target that has left for good). A loss after a camera that followed its target
+    keeps the search region at the target's image velocity rather than the camera's motion
+    (``lost_motion_model = "adaptive"``) when the image's prediction missed less than half as much
+    as the ground's while tracked (``adaptive_miss_ratio = 0.5``; neutral on the held-out videos and
+    clips, where a ratio of 1 lost a canvas video whose frames skip; README "Drone video"). For speed (README "Speed"):
     a ``crop`` px search crop covering ``crop / 288`` of the paper's search area of 5 target sizes,
     so the target keeps the pixel size the head was trained at and only the context shrinks (the
     backbone sees ``(crop / 288)**2`` of the paper's pixels), ``refinement_steps`` Algorithm-2
@@ -148,6 +152,7 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
             "num_init_random_boxes": int(refinement_boxes) - 1, "redetect_ring_tiles": int(ring_tiles),
             "redetect_colour_tiles": int(colour_tiles),
             "redetect_backoff_after": 30,
+            "lost_motion_model": "adaptive", "adaptive_miss_ratio": 0.5,
             **scale, **on_state,
         },
         state_file=state_file,

@@ -93,6 +93,11 @@ class ExtensionsConfig:
             target's recent velocity in the image for at most ``max_extrapolation_frames`` lost frames,
             then stays, as when the camera follows the target, or over water whose flow the
             camera-motion estimate follows); a loss the out-of-view veto holds always the ground's.
+        adaptive_miss_ratio: with ``"adaptive"``, the image's prediction is taken only when its miss
+            is below this share of the ground's (1: whichever missed less). Two predictions that
+            missed about as much say nothing about which to follow, and the image's then carries the
+            search region away at the target's last velocity; a camera that follows its target
+            gives an image miss far below the ground's (a quarter on ``dtb70_Surfing06``).
         velocity_momentum: weight of the newest displacement in the velocity's running average
             (only frames flagged normal or hard-negative, after a tracked frame, update it).
         max_extrapolation_frames: lost frames over which the search region keeps moving.
@@ -234,6 +239,7 @@ class ExtensionsConfig:
     # -- occlusion handling (beyond the paper)
     lost_motion_model: Literal["none", "constant_velocity", "out_of_view", "adaptive"] = "none"
     velocity_momentum: float = 0.2
+    adaptive_miss_ratio: float = 1.0
     max_extrapolation_frames: int = 15
     # -- drone video: camera motion and re-detection (beyond the paper)
     camera_motion_compensation: bool = False
@@ -280,6 +286,8 @@ class ExtensionsConfig:
         if self.lost_motion_model not in ("none", "constant_velocity", "out_of_view", "adaptive"):
             raise ConfigError("lost_motion_model: expected 'none', 'constant_velocity', 'out_of_view' or 'adaptive', "
                               f"got {self.lost_motion_model!r}")
+        if not (0.0 < self.adaptive_miss_ratio <= 1.0):
+            raise ConfigError(f"adaptive_miss_ratio: expected a value in (0, 1], got {self.adaptive_miss_ratio!r}")
         if not (0.0 < self.velocity_momentum <= 1.0):
             raise ConfigError(f"velocity_momentum: expected a value in (0, 1], got {self.velocity_momentum!r}")
         for name, minimum in (("max_extrapolation_frames", 0), ("cmc_max_side", 32), ("cmc_max_corners", 4),

@@ -122,8 +122,8 @@ def _start_loss_in_image(st: "SequenceState", cfg: TrackerConfig) -> None:
     """``lost_motion_model = "adaptive"``, the first lost frame: when the image's prediction (the target's
     own image velocity) missed the found target less than the ground's (the camera's motion alone),
     this loss keeps the search region (and so the held box) out of the camera's motion, starting with
-    this frame's shift."""
-    if cfg.lost_motion_model != "adaptive" or st.vetoing or not st.image_miss < st.ground_miss:
+    this frame's shift. The image's must miss less than ``adaptive_miss_ratio`` of the ground's miss."""
+    if cfg.lost_motion_model != "adaptive" or st.vetoing or not st.image_miss < cfg.adaptive_miss_ratio * st.ground_miss:
         return
     st.loss_in_image = True
     _move_search_centre(st, _unclamped_centre(st) - st.camera_shift)
