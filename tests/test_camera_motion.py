@@ -281,7 +281,8 @@ def _followed_target_clip():
 def test_out_of_view_motion_model_brings_back_a_target_the_camera_follows():
     """The out-of-view veto alone follows the ground, which a camera that follows its target leaves
     behind (8 px per lost frame here); ``lost_motion_model = "out_of_view"`` adds the target's velocity
-    relative to the ground, measured while it was tracked, and finds it where it comes back."""
+    relative to the ground, measured while it was tracked, and finds it where it comes back. So does
+    ``out_of_view_keeps_velocity`` under another model (``"adaptive"``, the presets')."""
     from comet_tracker.models.backbones import build_backbone
     from comet_tracker.track.tracker import Tracker, TrackerConfig
 
@@ -289,17 +290,22 @@ def test_out_of_view_motion_model_brings_back_a_target_the_camera_follows():
     wholly_out = centres[:, 1] - 7 >= H
     backbone = build_backbone("efficientnet_lite0")
     errors = {}
-    for model in ("none", "out_of_view"):
+    variants = {"none": {"lost_motion_model": "none"}, "out_of_view": {"lost_motion_model": "out_of_view"},
+                "adaptive": {"lost_motion_model": "adaptive"},
+                "keeps": {"lost_motion_model": "adaptive", "out_of_view_keeps_velocity": True}}
+    for model, settings in variants.items():
         torch.manual_seed(0)
         t = Tracker(backbone, None, TrackerConfig(use_iou_net=False, camera_motion_compensation=True,
-                                                  out_of_view_veto=True, lost_motion_model=model, seed=0))
+                                                  out_of_view_veto=True, seed=0, **settings))
         t.initialize(frames[0], [centres[0, 0] - 7, centres[0, 1] - 7, 14, 14])
         outs = [t.track(f) for f in frames[1:]]
         assert all(o.state == "lost" for o, out in zip(outs, wholly_out[1:]) if out), (model, [o.state for o in outs])
         errors[model] = [float(np.hypot(*(o.box[:2] + o.box[2:] / 2 - c))) for o, c in zip(outs, centres[1:])]
         assert max(errors[model][:10]) < 5, (model, errors[model][:10])  # followed before it leaves
-    assert max(errors["out_of_view"][37:]) < 5, errors["out_of_view"]  # found where it comes back
-    assert min(errors["none"][37:]) > 50, errors["none"]  # left behind with the ground
+    for model in ("out_of_view", "keeps"):
+        assert max(errors[model][37:]) < 5, (model, errors[model])  # found where it comes back
+    for model in ("none", "adaptive"):  # a vetoed loss follows the ground under both
+        assert min(errors[model][37:]) > 50, (model, errors[model])  # left behind with the ground
 
 
 def _flat_field_clip():

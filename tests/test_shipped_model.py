@@ -95,6 +95,7 @@ def test_shipped_model_carries_its_tracker_settings_and_overrides_win():
     # a loss after a camera that followed its target stays in the image (zoo); the file alone keeps
     # the paper's occlusion behaviour
     assert (by_name.config.lost_motion_model, by_name.config.adaptive_miss_ratio) == ("adaptive", 0.5)
+    assert by_name.config.out_of_view_keeps_velocity and not by_path.config.out_of_view_keeps_velocity
     assert by_path.config.lost_motion_model == "none"
     assert (by_name.config.scale_filter, by_name.config.scale_filter_weight) == ("dsst", 0.5)
     assert by_name.config.scale_filter_aspect_weight == 0.25  # the aspect filter too (last section of the card)

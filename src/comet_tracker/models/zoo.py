@@ -123,7 +123,10 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
     keeps the search region at the target's image velocity rather than the camera's motion
     (``lost_motion_model = "adaptive"``) when the image's prediction missed less than half as much
     as the ground's while tracked (``adaptive_miss_ratio = 0.5``; neutral on the held-out videos and
-    clips, where a ratio of 1 lost a canvas video whose frames skip; README "Drone video"). For speed (README "Speed"):
+    clips, where a ratio of 1 lost a canvas video whose frames skip; README "Drone video"), and a
+    loss that began with the out-of-view veto moves at the target's velocity over the ground until
+    it is found (``out_of_view_keeps_velocity``; held-out canvases and clips with ``out_of_view=20``
+    +0.007 and +0.013, ``real/`` +0.111). For speed (README "Speed"):
     a ``crop`` px search crop covering ``crop / 288`` of the paper's search area of 5 target sizes,
     so the target keeps the pixel size the head was trained at and only the context shrinks (the
     backbone sees ``(crop / 288)**2`` of the paper's pixels), ``refinement_steps`` Algorithm-2
@@ -152,7 +155,7 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
             "num_init_random_boxes": int(refinement_boxes) - 1, "redetect_ring_tiles": int(ring_tiles),
             "redetect_colour_tiles": int(colour_tiles),
             "redetect_backoff_after": 30,
-            "lost_motion_model": "adaptive", "adaptive_miss_ratio": 0.5,
+            "lost_motion_model": "adaptive", "adaptive_miss_ratio": 0.5, "out_of_view_keeps_velocity": True,
             **scale, **on_state,
         },
         state_file=state_file,

@@ -98,6 +98,13 @@ class ExtensionsConfig:
             missed about as much say nothing about which to follow, and the image's then carries the
             search region away at the target's last velocity; a camera that follows its target
             gives an image miss far below the ground's (a quarter on ``dtb70_Surfing06``).
+        out_of_view_keeps_velocity: in a loss that began with the out-of-view veto, the search
+            region moves at the target's velocity over the ground on every lost frame until it is
+            found (``"out_of_view"``'s rule), whatever ``lost_motion_model`` does with other losses.
+            With camera-motion compensation the region then moves by the camera's motion plus that
+            velocity: right for a target the camera follows (the camera's own motion cancels the
+            target's, so what remains is the pan that took it out of view) and for one that crosses
+            a still view alike.
         velocity_momentum: weight of the newest displacement in the velocity's running average
             (only frames flagged normal or hard-negative, after a tracked frame, update it).
         max_extrapolation_frames: lost frames over which the search region keeps moving.
@@ -240,6 +247,7 @@ class ExtensionsConfig:
     lost_motion_model: Literal["none", "constant_velocity", "out_of_view", "adaptive"] = "none"
     velocity_momentum: float = 0.2
     adaptive_miss_ratio: float = 1.0
+    out_of_view_keeps_velocity: bool = False
     max_extrapolation_frames: int = 15
     # -- drone video: camera motion and re-detection (beyond the paper)
     camera_motion_compensation: bool = False

@@ -11,7 +11,8 @@ Two motions, both beyond the paper and both off in ``TrackerConfig``:
   tracked-to-tracked steps (relative to the background when the camera's motion is compensated:
   the step is measured from the compensated position) and, while the target is lost (or, with
   ``"out_of_view"``, only in a loss that began with the veto), moves the search region along it, beyond the frame
-  edge too, while the reported box stays the last one found.
+  edge too, while the reported box stays the last one found; ``out_of_view_keeps_velocity`` adds
+  ``"out_of_view"``'s rule for vetoed losses to any model.
 
 Both act on the tracker's :class:`~comet_tracker.track.sequence_state.SequenceState` and nothing else.
 """
@@ -111,11 +112,18 @@ def extrapolates(st: "SequenceState", cfg: TrackerConfig) -> bool:
     """Whether this lost frame moves the search region along the target's velocity (``lost_motion_model``):
     ``"constant_velocity"`` on any of the first ``max_extrapolation_frames`` lost frames (``"adaptive"``
     the same in a loss that keeps the target in the image: its image velocity),
-    ``"out_of_view"`` on every lost frame of a loss that began with the out-of-view veto (the camera
-    carried the tracked target out of the frame), until the target is found again."""
+    ``"out_of_view"`` (or any model with ``out_of_view_keeps_velocity``) on every lost frame of a loss
+    that began with the out-of-view veto (the camera carried the tracked target out of the frame),
+    until the target is found again."""
     if cfg.lost_motion_model == "constant_velocity" or (cfg.lost_motion_model == "adaptive" and st.loss_in_image):
         return st.lost_frames <= cfg.max_extrapolation_frames
-    return cfg.lost_motion_model == "out_of_view" and st.left_view
+    return _follows_ground_velocity(st, cfg)
+
+
+def _follows_ground_velocity(st: "SequenceState", cfg: TrackerConfig) -> bool:
+    """Whether this loss moves at the target's velocity over the ground on every lost frame: one that
+    began with the out-of-view veto, under ``"out_of_view"`` or ``out_of_view_keeps_velocity``."""
+    return st.left_view and (cfg.lost_motion_model == "out_of_view" or cfg.out_of_view_keeps_velocity)
 
 
 def _start_loss_in_image(st: "SequenceState", cfg: TrackerConfig) -> None:
@@ -150,7 +158,7 @@ def motion_update(st: "SequenceState", cfg: TrackerConfig, flag: str, pos_before
             st.held_box = output_box(st)
         st.lost_frames += 1
         if extrapolates(st, cfg):
-            if st.loss_in_image or cfg.lost_motion_model == "out_of_view":
+            if st.loss_in_image or _follows_ground_velocity(st, cfg):
                 # the target may be beyond the frame edge: its unclamped position is the one that moves
                 _move_search_centre(st, _unclamped_centre(st) + (st.image_velocity if st.loss_in_image else st.velocity))
             else:
