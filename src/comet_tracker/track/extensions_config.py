@@ -92,7 +92,8 @@ class ExtensionsConfig:
             motion alone, as ``"none"``) or the image's (no camera motion: the region moves at the
             target's recent velocity in the image for at most ``max_extrapolation_frames`` lost frames,
             then stays, as when the camera follows the target, or over water whose flow the
-            camera-motion estimate follows); a loss the out-of-view veto holds always the ground's.
+            camera-motion estimate follows); a loss the out-of-view veto holds always the ground's (with
+            ``out_of_view_keeps_velocity``, plus the target's velocity over it).
         adaptive_miss_ratio: with ``"adaptive"``, the image's prediction is taken only when its miss
             is below this share of the ground's (1: whichever missed less). Two predictions that
             missed about as much say nothing about which to follow, and the image's then carries the
