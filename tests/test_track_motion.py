@@ -113,6 +113,10 @@ def test_motion_config_is_checked():
         TrackerConfig(velocity_momentum=0.0)
     with pytest.raises(ConfigError, match="max_extrapolation_frames"):
         TrackerConfig(max_extrapolation_frames=-1)
+    with pytest.raises(ConfigError, match="adaptive_miss_ratio"):
+        TrackerConfig(adaptive_miss_ratio=0.0)
+    with pytest.raises(ConfigError, match="adaptive_miss_ratio"):
+        TrackerConfig(adaptive_miss_ratio=1.5)
 
 
 def _lost_state(pos, velocity, virtual=None):
@@ -283,10 +287,3 @@ def test_the_adaptive_model_takes_the_image_only_when_it_missed_far_less(ratio):
     assert st.loss_in_image is (ratio == 1.0)
     if ratio == 0.5:  # the ground's prediction: the region moved with the camera
         np.testing.assert_allclose(st.pos, start + np.array([-20.0, 0.0]), atol=0.01)
-
-
-def test_adaptive_miss_ratio_is_checked():
-    with pytest.raises(ConfigError, match="adaptive_miss_ratio"):
-        TrackerConfig(adaptive_miss_ratio=0.0)
-    with pytest.raises(ConfigError, match="adaptive_miss_ratio"):
-        TrackerConfig(adaptive_miss_ratio=1.5)

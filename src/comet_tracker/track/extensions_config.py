@@ -295,10 +295,9 @@ class ExtensionsConfig:
         if self.lost_motion_model not in ("none", "constant_velocity", "out_of_view", "adaptive"):
             raise ConfigError("lost_motion_model: expected 'none', 'constant_velocity', 'out_of_view' or 'adaptive', "
                               f"got {self.lost_motion_model!r}")
-        if not (0.0 < self.adaptive_miss_ratio <= 1.0):
-            raise ConfigError(f"adaptive_miss_ratio: expected a value in (0, 1], got {self.adaptive_miss_ratio!r}")
-        if not (0.0 < self.velocity_momentum <= 1.0):
-            raise ConfigError(f"velocity_momentum: expected a value in (0, 1], got {self.velocity_momentum!r}")
+        for name in ("adaptive_miss_ratio", "velocity_momentum"):
+            if not (0.0 < getattr(self, name) <= 1.0):
+                raise ConfigError(f"{name}: expected a value in (0, 1], got {getattr(self, name)!r}")
         for name, minimum in (("max_extrapolation_frames", 0), ("cmc_max_side", 32), ("cmc_max_corners", 4),
                               ("cmc_min_inliers", 3), ("redetect_after", 1), ("out_of_view_patience", 0),
                               ("out_of_view_veto_grace", 0), ("redetect_tiles_per_frame", 1), ("redetect_ring_tiles", 0),
