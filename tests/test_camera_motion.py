@@ -185,6 +185,24 @@ def test_redetection_reacquires_a_target_that_reappears_far_away():
     assert any(np.hypot(*(o.box[:2] - where[i + 31])) < 5 for i, o in enumerate(checked[30:32]))
 
 
+def test_a_growing_reach_takes_a_far_return_only_once_the_search_has_grown_to_it():
+    """redetect_reach_growth: the same return 380 px away (27 target sizes; the search region is about
+    47 px). Growing by half a search region per lost frame, the search covers it when the target comes
+    back after 20 lost frames and finds it as fast as a whole-frame search; growing by a twentieth, it
+    covers at most 2.75 regions (130 px) by the clip's end, so the tracker never jumps there."""
+    frames, where = _hide_and_move_clip()
+
+    def found(out):
+        return [i + 1 for i, o in enumerate(out) if where[i + 1] is not None and i + 1 >= 30
+                and np.hypot(*(o.box[:2] - where[i + 1])) < 5]
+
+    fast = found(_run(frames, redetection=True, redetect_reach_growth=0.5))
+    assert fast and fast[0] <= 32
+    slow = _run(frames, redetection=True, redetect_reach_growth=0.05)
+    assert not found(slow)
+    assert all(np.hypot(*(o.box[:2] - [100 + 2 * 9, 100])) < 140 for o in slow[9:])  # it stays near where it was lost
+
+
 @pytest.mark.parametrize("seed", [0, 2, 3])
 def test_the_appearance_check_keeps_redetection_off_a_same_coloured_lookalike(seed):
     """The look-alike has the target's red centre and another texture: the classifier scores it like

@@ -103,6 +103,9 @@ def test_shipped_model_carries_its_tracker_settings_and_overrides_win():
     assert by_name.config.redetect_on_state and not by_path.config.redetect_on_state
     assert (by_name.config.redetect_on_state_margin, by_name.config.redetect_on_state_reach) == (0.0, 1.5)
     assert by_name.config.redetect_backoff_after == 30 and by_path.config.redetect_backoff_after == 0
+    # the search after a loss grows from the lost position (zoo); the file alone searches the whole frame
+    assert by_name.config.redetect_reach_growth == 0.5 and by_path.config.redetect_reach_growth == 0.0
+    assert load_tracker("comet-lite0-fast").config.redetect_reach_growth == 0.0
     assert by_path.config.scale_filter == "none"  # the head alone sizes the box, as in the paper
     paper = load_tracker("comet-lite0", max_scale_change=0.0, max_aspect_change=0.0)
     assert (paper.config.max_scale_change, paper.config.max_aspect_change) == (0.0, 0.0)

@@ -7,7 +7,7 @@ import pytest
 
 from comet_tracker.config import ConfigError
 from comet_tracker.track.config import TrackerConfig
-from comet_tracker.track.redetection import ring_candidates, ring_offsets
+from comet_tracker.track.redetection import loss_reach, ring_candidates, ring_offsets
 from comet_tracker.track.sequence_state import SequenceState
 
 
@@ -112,3 +112,20 @@ def test_backoff_settings_are_checked():
         TrackerConfig(redetect_backoff_after=-1)
     with pytest.raises(ConfigError, match="redetect_max_interval"):
         TrackerConfig(redetect_max_interval=0)
+
+
+def test_the_reach_after_a_loss_grows_with_the_lost_frames_to_the_whole_frame():
+    """redetect_reach_growth: 1 + growth * lost_frames search-region sides, None (the whole frame) when
+    off or once that covers the frame's diagonal (800 px for 640 x 480)."""
+    st = _state((320, 240), lost=4, crop=100, scale=1.0)
+    assert loss_reach(st, TrackerConfig()) is None  # off: the whole frame from the first search
+    cfg = TrackerConfig(redetect_reach_growth=0.5)
+    assert loss_reach(st, cfg) == pytest.approx(300.0)  # (1 + 0.5 * 4) * 100 px
+    st.target_scale = 2.0  # a search region twice as large: twice the reach
+    assert loss_reach(st, cfg) == pytest.approx(600.0)
+    st.lost_frames = 7  # (1 + 3.5) * 200 = 900 px > 800: the whole frame
+    assert loss_reach(st, cfg) is None
+    with pytest.raises(ConfigError, match="redetect_reach_growth"):
+        TrackerConfig(redetect_reach_growth=-0.1)
+    with pytest.raises(ConfigError, match="redetect_reach_growth"):
+        TrackerConfig(redetect_reach_growth=float("nan"))

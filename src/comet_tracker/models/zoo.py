@@ -99,7 +99,8 @@ _R50_BACKBONE_HINT = (
 
 def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, state_file: Optional[str] = None,
                  ring_tiles: int = 0, scale_filter_weight: float = 0.0, aspect_weight: float = 0.0,
-                 refinement_boxes: int = 10, state_reach: float = 0.0, colour_tiles: int = 0) -> ZooEntry:
+                 refinement_boxes: int = 10, state_reach: float = 0.0, colour_tiles: int = 0,
+                 reach_growth: float = 0.0) -> ZooEntry:
     """A preset of the bundled comet-lite0 head: its tracker settings differ, the file is the same.
 
     Beyond the paper, for drone video (README "Drone video"): camera-motion compensation and
@@ -126,7 +127,10 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
     clips, where a ratio of 1 lost a canvas video whose frames skip; README "Drone video"), and a
     loss that began with the out-of-view veto moves at the target's velocity over the ground until
     it is found (``out_of_view_keeps_velocity``; held-out canvases and clips with ``out_of_view=20``
-    +0.007 and +0.013, ``real/`` +0.111). For speed (README "Speed"):
+    +0.007 and +0.013, ``real/`` +0.111). With ``reach_growth`` > 0, the search after a loss covers
+    ``1 + reach_growth * lost frames`` search regions around the lost position
+    (``redetect_reach_growth``; the smallest growth neutral on the held-out videos and clips, decided
+    by ``real/``, where a loss no longer jumps to a look-alike across the frame: the card). For speed (README "Speed"):
     a ``crop`` px search crop covering ``crop / 288`` of the paper's search area of 5 target sizes,
     so the target keeps the pixel size the head was trained at and only the context shrinks (the
     backbone sees ``(crop / 288)**2`` of the paper's pixels), ``refinement_steps`` Algorithm-2
@@ -156,6 +160,7 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
             "redetect_colour_tiles": int(colour_tiles),
             "redetect_backoff_after": 30,
             "lost_motion_model": "adaptive", "adaptive_miss_ratio": 0.5, "out_of_view_keeps_velocity": True,
+            "redetect_reach_growth": float(reach_growth),
             **scale, **on_state,
         },
         state_file=state_file,
@@ -169,7 +174,7 @@ ZOO: dict[str, ZooEntry] = {
             "comet-lite0",
             "COMET (MSAF + BAM + IoU/CLE heads) on EfficientNet-Lite0; the default, laptop-CPU model",
             crop=192, refinement_steps=2, state_file="comet-lite0.state.json", ring_tiles=2, scale_filter_weight=0.5,
-            aspect_weight=0.25, refinement_boxes=6, state_reach=1.5, colour_tiles=2,
+            aspect_weight=0.25, refinement_boxes=6, state_reach=1.5, colour_tiles=2, reach_growth=0.5,
         ),
         _comet_lite0(
             "comet-lite0-fast",

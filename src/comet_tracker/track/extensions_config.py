@@ -204,6 +204,12 @@ class ExtensionsConfig:
             position, in search-region sides (0: the whole frame, as after a loss). The state's
             search starts a few frames after the tracker slid off the target, which is then still
             near; a whole-frame search there mostly finds look-alikes.
+        redetect_reach_growth: how fast the search after a loss grows, in search-region sides per lost
+            frame: it covers ``1 + redetect_reach_growth * lost_frames`` sides around the lost
+            position (where the lost-motion model has carried it), every candidate kind alike, until
+            that covers the whole frame (0: the whole frame from the first search, the previous
+            behaviour). A hidden target moves some distance per frame, so a candidate far beyond that
+            after a few frames is a look-alike, however well it scores.
         weak_peak_ratio: a frame whose classifier peak clears ``target_not_found_threshold`` but is
             below this share of the target's typical peak (the running mean over frames flagged
             normal, newest weight ``typical_score_rate``) is flagged ``weak_peak_flag`` (0: off,
@@ -285,6 +291,7 @@ class ExtensionsConfig:
     redetect_on_state: bool = False
     redetect_on_state_margin: float = -1.0
     redetect_on_state_reach: float = 0.0
+    redetect_reach_growth: float = 0.0
     weak_peak_ratio: float = 0.0
     weak_peak_flag: Literal["not_found", "uncertain"] = "not_found"
     typical_score_rate: float = 0.1
@@ -321,9 +328,11 @@ class ExtensionsConfig:
             v = float(getattr(self, name))
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise ConfigError(f"{name}: expected a value in [0, 1], got {getattr(self, name)!r}")
-        if not (math.isfinite(float(self.redetect_on_state_reach)) and self.redetect_on_state_reach >= 0):
-            raise ConfigError(f"redetect_on_state_reach: expected 0 (the whole frame) or a positive number of search-region sides, "
-                              f"got {self.redetect_on_state_reach!r}")
+        for name in ("redetect_on_state_reach", "redetect_reach_growth"):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f"{name}: expected 0 (the whole frame) or a positive number of search-region sides, "
+                                  f"got {getattr(self, name)!r}")
         if self.state_model not in ("classifier", "calibrated"):
             raise ConfigError(f"state_model: expected 'classifier' or 'calibrated', got {self.state_model!r}")
         if self.state_model == "calibrated":

@@ -57,7 +57,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from .tracker import Tracker
 
 __all__ = ["RECENT_TEMPLATE_EVERY", "COARSE_TEMPLATE_SIDE", "Found", "grey_patch", "template_candidates",
-           "first_colour_model", "refresh_looks", "colour_candidates", "ring_offsets", "ring_candidates",
+           "first_colour_model", "refresh_looks", "colour_candidates", "ring_offsets", "ring_candidates", "loss_reach",
            "search_step", "template_agreement", "redetect", "jump_to"]
 
 RECENT_TEMPLATE_EVERY = 10  # frames between refreshes of the re-detection's recent template
@@ -189,6 +189,18 @@ def ring_candidates(st: "SequenceState", count: int, redetect_after: int, step: 
     done = st.lost_frames - redetect_after if step is None else step  # re-detection frames before this one
     start = (max(0, done) * count) % len(tiles)
     return [tiles[(start + k) % len(tiles)] for k in range(min(count, len(tiles)))]
+
+
+def loss_reach(st: "SequenceState", cfg: TrackerConfig) -> Optional[float]:
+    """How far (image px) from the lost position the search after a loss may look on this frame
+    (``redetect_reach_growth``): ``1 + growth * lost_frames`` search-region sides, or None (the whole
+    frame) when the growth is 0 or the reach already covers the frame."""
+    if cfg.redetect_reach_growth <= 0:
+        return None
+    side = float(st.crop_size * st.target_scale)
+    reach = side * (1.0 + cfg.redetect_reach_growth * max(0, int(st.lost_frames)))
+    W, H = st.image_wh
+    return None if reach >= math.hypot(W, H) else reach
 
 
 def search_step(searched_for: int, backoff_after: int, max_interval: int) -> Optional[int]:

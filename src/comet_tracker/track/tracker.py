@@ -78,8 +78,8 @@ from .config import TrackerConfig, round_crop_size
 from .frame_evidence import calibrated_state, frame_evidence
 from .loading import backbone_runner, check_overrides, head_test_stream, load_model
 from .lookalikes import first_sight, follow_last_seen, update_last_seen
-from .redetection import (RECENT_TEMPLATE_EVERY, first_colour_model, grey_patch, jump_to, redetect, refresh_looks,
-                          search_step)
+from .redetection import (RECENT_TEMPLATE_EVERY, first_colour_model, grey_patch, jump_to, loss_reach, redetect,
+                          refresh_looks, search_step)
 from .refine import RefineResult, jitter_boxes, refine_boxes
 from .scale_filter import filtered_size, make_scale_filter
 from .scheduling import StageScheduler, UpdateArgs, call_threads, default_backbone_threads, torch_threads
@@ -556,7 +556,7 @@ class Tracker:
         if (flag == "not_found" and cfg.redetection and step is not None
                 and not (f.out_of_view and st.lost_frames <= cfg.out_of_view_patience)):
             with self.timings.stage("classifier"), torch.no_grad(), torch_threads(cfg.small_op_threads):
-                found = redetect(self, f.img, step=step)
+                found = redetect(self, f.img, step=step, reach=loss_reach(st, cfg))
             if found is not None:
                 f.score = jump_to(self, found)
                 f.box, f.state = output_box(st), "uncertain"
