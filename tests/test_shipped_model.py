@@ -106,6 +106,9 @@ def test_shipped_model_carries_its_tracker_settings_and_overrides_win():
     # the search after a loss grows from the lost position (zoo); the file alone searches the whole frame
     assert by_name.config.redetect_reach_growth == 0.5 and by_path.config.redetect_reach_growth == 0.0
     assert load_tracker("comet-lite0-fast").config.redetect_reach_growth == 0.0
+    # the look-alike check, against the last frame the state was sure of (zoo); off for the file alone
+    assert by_name.config.redetect_lookalike_check and not by_path.config.redetect_lookalike_check
+    assert by_name.config.redetect_lookalike_min_state == 0.9
     assert by_path.config.scale_filter == "none"  # the head alone sizes the box, as in the paper
     paper = load_tracker("comet-lite0", max_scale_change=0.0, max_aspect_change=0.0)
     assert (paper.config.max_scale_change, paper.config.max_aspect_change) == (0.0, 0.0)

@@ -118,3 +118,31 @@ def test_the_kept_frame_is_one_the_final_state_calls_tracked_not_only_the_classi
     assert states[-1] == "tracked" and abs(pos[0] - (where[7][0] + 7)) < 3  # the last frame, at the target
     states, pos = kept[0.9999]
     assert "tracked" not in states and pos.tolist() == [107.0, 107.0]  # the first frame's centre
+
+
+def test_a_kept_frame_needs_the_state_score_that_redetect_lookalike_min_state_asks_for():
+    """``redetect_lookalike_min_state``: with the calibrated state, a tracked frame is kept only when its
+    score (the probability that the box is on the target) reaches the value. Above every score, the
+    first frame stays the kept one; the classifier's state has no such score, so the setting does
+    not apply to it."""
+    from comet_tracker import load_tracker
+
+    frames, where = _clip(8)
+    kept = {}
+    for state_model, need in (("calibrated", 0.0), ("calibrated", 0.9999), ("classifier", 0.9999)):
+        extra = {"state_model": "classifier"} if state_model == "classifier" else {}  # the zoo's is calibrated
+        t = load_tracker("comet-lite0", seed=0, redetect_lookalike_check=True, redetect_lookalike_min_state=need, **extra)
+        assert t.config.state_model == state_model
+        t.initialize(frames[0], [100, 100, 14, 14])
+        outs = [t.track(f) for f in frames[1:]]
+        kept[state_model, need] = (outs, t.state.last_seen.pos.copy())
+    outs, pos = kept["calibrated", 0.0]
+    assert outs[-1].state == "tracked" and abs(pos[0] - (where[7][0] + 7)) < 3  # the last frame, at the target
+    outs, pos = kept["calibrated", 0.9999]
+    assert all(o.state != "tracked" or o.score < 0.9999 for o in outs)
+    assert any(o.state == "tracked" for o in outs) and pos.tolist() == [107.0, 107.0]  # tracked, never sure enough
+    outs, pos = kept["classifier", 0.9999]
+    assert outs[-1].state == "tracked" and abs(pos[0] - (where[7][0] + 7)) < 3
+    assert TrackerConfig().redetect_lookalike_min_state == 0.0
+    with pytest.raises(ConfigError, match="redetect_lookalike_min_state"):
+        TrackerConfig(redetect_lookalike_min_state=1.5)

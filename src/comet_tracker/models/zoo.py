@@ -100,7 +100,7 @@ _R50_BACKBONE_HINT = (
 def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, state_file: Optional[str] = None,
                  ring_tiles: int = 0, scale_filter_weight: float = 0.0, aspect_weight: float = 0.0,
                  refinement_boxes: int = 10, state_reach: float = 0.0, colour_tiles: int = 0,
-                 reach_growth: float = 0.0) -> ZooEntry:
+                 reach_growth: float = 0.0, lookalike_state: float = 0.0) -> ZooEntry:
     """A preset of the bundled comet-lite0 head: its tracker settings differ, the file is the same.
 
     Beyond the paper, for drone video (README "Drone video"): camera-motion compensation and
@@ -130,7 +130,11 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
     +0.007 and +0.013, ``real/`` +0.111). With ``reach_growth`` > 0, the search after a loss covers
     ``1 + reach_growth * lost frames`` search regions around the lost position
     (``redetect_reach_growth``; the smallest growth neutral on the held-out videos and clips, decided
-    by ``real/``, where a loss no longer jumps to a look-alike across the frame: the card). For speed (README "Speed"):
+    by ``real/``, where a loss no longer jumps to a look-alike across the frame: the card). With
+    ``lookalike_state`` > 0, a re-detection candidate that stood beside the target in the last frame
+    the state was sure of (a score of at least ``lookalike_state``) is refused
+    (``redetect_lookalike_check`` with ``redetect_lookalike_min_state``; generated clips
+    ``occlusion=20`` +0.028, the held-out videos neutral; the card). For speed (README "Speed"):
     a ``crop`` px search crop covering ``crop / 288`` of the paper's search area of 5 target sizes,
     so the target keeps the pixel size the head was trained at and only the context shrinks (the
     backbone sees ``(crop / 288)**2`` of the paper's pixels), ``refinement_steps`` Algorithm-2
@@ -141,6 +145,8 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
     """
     scale = ({"scale_filter": "dsst", "scale_filter_weight": float(scale_filter_weight),
               "scale_filter_aspect_weight": float(aspect_weight)} if scale_filter_weight > 0 else {})
+    lookalike = ({"redetect_lookalike_check": True, "redetect_lookalike_min_state": float(lookalike_state)}
+                 if lookalike_state > 0 else {})
     on_state = ({"redetect_on_state": True, "redetect_on_state_margin": 0.0,
                  "redetect_on_state_reach": float(state_reach)} if state_reach > 0 else {})
     return ZooEntry(
@@ -161,7 +167,7 @@ def _comet_lite0(name: str, description: str, crop: int, refinement_steps: int, 
             "redetect_backoff_after": 30,
             "lost_motion_model": "adaptive", "adaptive_miss_ratio": 0.5, "out_of_view_keeps_velocity": True,
             "redetect_reach_growth": float(reach_growth),
-            **scale, **on_state,
+            **scale, **on_state, **lookalike,
         },
         state_file=state_file,
     )
@@ -175,6 +181,7 @@ ZOO: dict[str, ZooEntry] = {
             "COMET (MSAF + BAM + IoU/CLE heads) on EfficientNet-Lite0; the default, laptop-CPU model",
             crop=192, refinement_steps=2, state_file="comet-lite0.state.json", ring_tiles=2, scale_filter_weight=0.5,
             aspect_weight=0.25, refinement_boxes=6, state_reach=1.5, colour_tiles=2, reach_growth=0.5,
+            lookalike_state=0.9,
         ),
         _comet_lite0(
             "comet-lite0-fast",

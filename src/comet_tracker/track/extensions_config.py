@@ -162,6 +162,11 @@ class ExtensionsConfig:
             a crop there, outside the target's box then doubled, and a peak of at least
             ``redetect_lookalike_ratio`` of the candidate's score, within ``redetect_lookalike_radius``
             target sizes, marks a look-alike). Costs one backbone pass per candidate about to be taken.
+        redetect_lookalike_min_state: with ``redetect_lookalike_check`` and the calibrated state, a
+            frame is kept as the last confidently tracked one only when its score (the probability
+            that the box is on the target) reaches this value (0: a ``tracked`` state suffices). A
+            tracker sliding onto the background stays just ``tracked`` for a few frames; kept, such a
+            frame makes the target itself, found again, look like an object beside the kept place.
         redetect_verifier_weights: the re-detection verifier (:mod:`comet_tracker.track.redetect_verifier`):
             an intercept and one weight per ``REDETECT_FEATURES`` of a logistic model that gives each
             candidate clearing the floors above a probability of being the target; only a candidate
@@ -277,6 +282,7 @@ class ExtensionsConfig:
     redetect_lookalike_check: bool = False
     redetect_lookalike_ratio: float = 0.6
     redetect_lookalike_radius: float = 1.5
+    redetect_lookalike_min_state: float = 0.0
     redetect_verifier_weights: tuple[float, ...] = ()
     redetect_verifier_min: float = 0.5
     state_model: Literal["classifier", "calibrated"] = "classifier"
@@ -322,6 +328,7 @@ class ExtensionsConfig:
             _check_weights("redetect_verifier_weights", self.redetect_verifier_weights, REDETECT_FEATURES,
                            "expected () (no verifier) or")
         for name in ("redetect_min_score", "redetect_min_iou", "redetect_ring_min_score", "redetect_lookalike_ratio",
+                     "redetect_lookalike_min_state",
                      "redetect_verifier_min",
                      "scale_filter_weight", "scale_filter_aspect_weight", "weak_peak_ratio", "state_regain_above",
                      "state_learn_above"):

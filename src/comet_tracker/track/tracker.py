@@ -415,9 +415,10 @@ class Tracker:
                 f.test_future.exception()
         self._report_box(f)  # 6. the reported box: lost handling and re-detection
         self._calibrated_state(f)  # 7. the state model's state and score
-        # the look-alike check's kept frame: tracked by the final state, and not a frame that jumped to a
-        # re-detected candidate (a look-alike taken so would make the target look like one)
-        update_last_seen(self.state, f.img, f.found_confidently and f.state == "tracked" and not f.redetected)
+        # the look-alike check's kept frame: tracked by the final state (sure enough of it), and not a frame
+        # that jumped to a re-detected candidate (a look-alike taken so would make the target look like one)
+        sure = self.config.state_model != "calibrated" or f.score >= self.config.redetect_lookalike_min_state
+        update_last_seen(self.state, f.img, f.found_confidently and f.state == "tracked" and sure and not f.redetected)
         out = TrackOutput(f.box, f.score, f.state)
         if self.config.debug:
             self.debug_info = {"frame": self.state.frame_num, "flag": f.flag, "localization": f.loc,
