@@ -166,8 +166,10 @@ def test_the_verifier_refuses_a_lookalike_the_floors_take_and_the_target_is_take
     strict = [0.0] * n
     strict[0], strict[1 + REDETECT_FEATURES.index("score")] = -34.0, 40.0  # p >= 0.5 from a classifier peak of 0.85
     boxes = {}
+    # the shipped look-alike check also refuses this look-alike (it stood beside the target while tracked):
+    # off here, so that the floors and the verifier are compared alone
     for name, w in (("floors", []), ("verifier", strict)):
-        t = load_tracker("comet-lite0", seed=0, redetect_verifier_weights=w)
+        t = load_tracker("comet-lite0", seed=0, redetect_verifier_weights=w, redetect_lookalike_check=False)
         t.initialize(seq.frame(0), seq.boxes[0])
         boxes[name] = np.array([t.track(seq.frame(i)).box for i in range(1, len(seq))])
 
@@ -181,7 +183,8 @@ def test_the_verifier_refuses_a_lookalike_the_floors_take_and_the_target_is_take
     back = [i + 1 for i in range(29, len(seq) - 1) if near(boxes["verifier"][i], seq.boxes[i + 1][:2])]
     assert back and back[0] <= 32, back
     # the candidates it judged, with their truth: the hidden frames' look-alike, then the target
-    s = collect_candidates(load_tracker("comet-lite0", seed=0, redetect_verifier_weights=strict), seq, "clip")
+    s = collect_candidates(load_tracker("comet-lite0", seed=0, redetect_verifier_weights=strict,
+                                        redetect_lookalike_check=False), seq, "clip")
     assert len(s) >= 3 and s.on_target.any() and not s.on_target.all()
     assert s.on_target[-2:].any() and not s.on_target[:-2].any()
     assert np.all(s.scores[~s.on_target] < s.scores[s.on_target].min())
