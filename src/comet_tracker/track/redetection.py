@@ -4,7 +4,9 @@ docs/design.md §2.2 step 9).
 The normal search only looks around the last position. After ``redetect_after`` lost frames (or,
 with ``redetect_on_state``, frames the state model disbelieves; that search may be kept within a
 reach of the current position) the tracker calls :func:`redetect`, on every such frame or, with
-``redetect_backoff_after``, on fewer and fewer of them as the search goes on (:func:`search_step`):
+``redetect_backoff_after``, on fewer and fewer of them as the search goes on (:func:`search_step`);
+with ``redetect_reach_growth`` the search after a loss starts near the lost position and grows to the
+whole frame over the lost frames (:func:`loss_reach`):
 
 * coarse (:func:`template_candidates`): normalised cross-correlation over the whole grey, downscaled
   frame of the target's first look, at its own and at the current size, and of its latest
