@@ -17,7 +17,8 @@ at least 0.1, the definition ``eval`` scores the ``lost`` state against). The st
 ``"uncertain"`` between; with ``state_regain_above``, a ``lost`` state holds until the probability
 reaches that value (hysteresis, :func:`held_state`). Only what is reported changes, so boxes are the
 same with either model,
-unless ``state_gates_learning`` or ``redetect_on_state`` (both off in the zoo) let it steer the tracker.
+unless ``state_gates_learning`` (off in the zoo), ``redetect_on_state`` or ``redetect_lookalike_min_state``
+(both used by ``comet-lite0``) let it steer the tracker.
 
 The weights of a zoo model ship beside its head (``weights/<model>.state.json``); ``--set
 state_model=classifier`` gives ATOM's flag-based state and score back.
