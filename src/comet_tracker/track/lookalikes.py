@@ -130,7 +130,9 @@ def update_last_seen(st: "SequenceState", img: np.ndarray, confident: bool) -> N
     state (the calibrated one, with ``state_model = "calibrated"``), not the classifier's flag alone: a
     tracker that has drifted onto something else often keeps a confident flag while the state says
     ``lost``, and keeping those frames would make the target itself, when re-detection finds it, look
-    like an object that stood beside the kept place, so it would be refused."""
+    like an object that stood beside the kept place, so it would be refused. For the same reason the
+    tracker also asks, with the calibrated state, for a score of at least
+    ``redetect_lookalike_min_state``: a tracker sliding onto the background is only just ``tracked``."""
     if st.last_seen is not None and confident:
         st.last_seen.remember(img, st.pos, st.target_sz, st.target_scale)
 
