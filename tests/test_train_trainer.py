@@ -316,3 +316,35 @@ def test_a_dead_worker_reported_before_the_stop_signal_still_stops_the_run():
         assert not _Run._stop_follows(SimpleNamespace(stop=stop), RuntimeError("training loss became nan"), wait_s=10.0)
         assert not _Run._stop_follows(SimpleNamespace(stop=stop), EOFError(), wait_s=0.2)
         assert time.monotonic() - t0 < 5.0 and stop.signum is None
+
+
+def test_a_stopped_run_shuts_its_workers_down_before_the_signal_handlers_are_restored(tmp_path, monkeypatch):
+    """A group SIGTERM kills the workers; torch's SIGCHLD handler, once restored, would report them
+    (or the shutdown's own ends) as a "worker killed" error in place of the stop. So the loaders are
+    closed while the stop's default SIGCHLD still holds, and the handlers come back only after."""
+    from comet_tracker.train import trainer as trainer_mod
+    from comet_tracker.train.stopping import TrainingInterrupted
+
+    monkeypatch.setenv("COMET_TRACKER_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv(KILL_ENV, "1:term")
+    root = _folder_dataset(tmp_path / "data", n_seq=1)
+    cfg = load_train_config(data={**_TINY, "data": {"datasets": [{"name": "folder", "key": "mine", "root": str(root)}]}})
+    seen = []
+    original = trainer_mod._Run.close
+
+    def close(self):
+        seen.append(signal.getsignal(signal.SIGCHLD))
+        original(self)
+
+    def torch_like_handler(signum, frame):  # stands for torch's SIGCHLD handler of a multi-worker loader
+        pass
+
+    monkeypatch.setattr(trainer_mod._Run, "close", close)
+    previous = signal.signal(signal.SIGCHLD, torch_like_handler)
+    try:
+        with pytest.raises(TrainingInterrupted):
+            train(cfg, tmp_path / "o")
+        assert seen == [signal.SIG_DFL]
+        assert signal.getsignal(signal.SIGCHLD) is torch_like_handler
+    finally:
+        signal.signal(signal.SIGCHLD, previous)

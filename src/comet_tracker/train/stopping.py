@@ -56,13 +56,14 @@ class StopRequest:
         if self.signum is not None and signum == signal.SIGINT:
             raise KeyboardInterrupt
         self.signum = signum
-        log.warning("received %s: finishing this step, writing a checkpoint, then stopping", signal.Signals(signum).name)
         # A signal to the whole process group stops the DataLoader workers too, and torch's SIGCHLD
         # handler would then raise "worker killed" at any point of this step or of its checkpoint.
-        # The run is stopping anyway: a dead worker is noticed where a batch is waited for.
+        # The run is stopping anyway: a dead worker is noticed where a batch is waited for. This comes
+        # before the log line, whose Python code is a place where a pending SIGCHLD's handler runs.
         sigchld = getattr(signal, "SIGCHLD", None)
         if sigchld is not None and sigchld not in self._previous:
             self._previous[sigchld] = signal.signal(sigchld, signal.SIG_DFL)
+        log.warning("received %s: finishing this step, writing a checkpoint, then stopping", signal.Signals(signum).name)
 
     def __enter__(self) -> "StopRequest":
         if threading.current_thread() is threading.main_thread():  # signal handlers live there only

@@ -645,14 +645,15 @@ def train(
     """
     check_data_keys(cfg, dict(data_roots or {}))
     threads = torch.get_num_threads()
-    run = None
     try:
         run = _Run(cfg, Path(output), dict(data_roots or {}), resume, device)
+        # workers shut down while a stop's SIGCHLD default holds: torch's handler cannot turn the stop into an error
         with run.stop:
-            return run.run()
+            try:
+                return run.run()
+            finally:
+                run.close()
     finally:
-        if run is not None:
-            run.close()
         torch.set_num_threads(threads)
 
 
