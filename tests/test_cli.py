@@ -129,3 +129,18 @@ def test_only_main_imports_the_cli():
     bad = [f"{m} -> {d}" for m, deps in import_graph().items() for d in deps
            if d.startswith("comet_tracker.cli") and not m.startswith("comet_tracker.cli") and m != "comet_tracker.__main__"]
     assert not bad, "library modules importing the CLI:\n" + "\n".join(sorted(bad))
+
+
+def test_an_init_box_left_of_the_frame_is_taken_as_a_value_not_a_flag(capsys):
+    # argparse takes "-5,-3,20,20" for an unknown flag; the CLI joins it to its flag first
+    from comet_tracker.cli import build_parser, join_signed_values, main
+
+    args = build_parser().parse_args(join_signed_values(["track", "v.mp4", "--init", "-5,-3.5,20,20"]))
+    assert args.init == "-5,-3.5,20,20"
+    assert join_signed_values(["track", "v.mp4", "--init", "--model", "m"]) == ["track", "v.mp4", "--init", "--model", "m"]
+    from comet_tracker.track.app import parse_box
+
+    assert parse_box(args.init).tolist() == [-5.0, -3.5, 20.0, 20.0]
+    assert main(["track", "no-such-video.mp4", "--init", "-5,-3,20,20"]) == 1  # past argparse: the source is what fails
+    err = capsys.readouterr().err
+    assert "no such video file" in err and "expected one argument" not in err

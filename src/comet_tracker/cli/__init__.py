@@ -9,6 +9,7 @@ arguments and calls the library function that does the work (``eval`` builds a
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from typing import Sequence
 
@@ -30,9 +31,30 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# Flags whose value may start with a minus sign: a box whose corner is left of or above the frame
+# (``--init -5,-3,20,20``), which argparse would otherwise take for an unknown flag.
+SIGNED_VALUE_FLAGS = ("--init",)
+_SIGNED_VALUE = re.compile(r"^-[0-9.]")
+
+
+def join_signed_values(argv: Sequence[str]) -> list[str]:
+    """``argv`` with ``FLAG -VALUE`` written as ``FLAG=-VALUE`` for :data:`SIGNED_VALUE_FLAGS`."""
+    out: list[str] = []
+    args = list(argv)
+    i = 0
+    while i < len(args):
+        if args[i] in SIGNED_VALUE_FLAGS and i + 1 < len(args) and _SIGNED_VALUE.match(args[i + 1]):
+            out.append(f"{args[i]}={args[i + 1]}")
+            i += 2
+            continue
+        out.append(args[i])
+        i += 1
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(join_signed_values(sys.argv[1:] if argv is None else argv))
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
