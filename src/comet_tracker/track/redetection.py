@@ -75,7 +75,7 @@ def template_candidates(img: np.ndarray, st: "SequenceState", tiles: int, reach:
     (which the normal pass searches every frame); with ``reach`` (px), only places within that
     distance of it. Needs ``st.redetect_template``."""
     W, H = st.image_wh
-    side = float(st.crop_size * st.target_scale)
+    side = st.search_side
     cur = tuple(max(3, int(round(v))) for v in st.target_sz)
     # (grey template, its size in the frame): the first frame's target at its own size and at the
     # current size (the size estimate may have moved), and the latest confidently tracked look
@@ -144,7 +144,7 @@ def colour_candidates(img: np.ndarray, st: "SequenceState", tiles: int, taken: l
     the template search, a quarter of the search side apart, as :func:`template_candidates`."""
     if st.colour_model is None or tiles <= 0:
         return []
-    side = float(st.crop_size * st.target_scale)
+    side = st.search_side
     found = st.colour_model.candidates(img, tuple(st.target_sz), st.pos, tiles + len(taken), side / 4.0,
                                        side / 4.0, reach)
     fresh = [c for c in found if all(np.hypot(*(c - o)) > side / 4.0 for o in taken)]
@@ -180,7 +180,7 @@ def ring_candidates(st: "SequenceState", count: int, redetect_after: int, step: 
     if count <= 0:
         return []
     W, H = st.image_wh
-    side = float(st.crop_size * st.target_scale)
+    side = st.search_side
     rings = max(1, int(math.ceil(max(W, H) / side)))
     tiles = st.pos + side * _ring_offset_array(rings)
     tiles = tiles[(tiles[:, 0] >= 0.0) & (tiles[:, 0] < W) & (tiles[:, 1] >= 0.0) & (tiles[:, 1] < H)]
@@ -199,7 +199,7 @@ def loss_reach(st: "SequenceState", cfg: TrackerConfig) -> Optional[float]:
     frame) when the growth is 0 or the reach already covers the frame."""
     if cfg.redetect_reach_growth <= 0:
         return None
-    side = float(st.crop_size * st.target_scale)
+    side = st.search_side
     reach = side * (1.0 + cfg.redetect_reach_growth * max(0, int(st.lost_frames)))
     W, H = st.image_wh
     return None if reach >= math.hypot(W, H) else reach
@@ -256,7 +256,7 @@ def redetect(tracker: "Tracker", img: np.ndarray, step: Optional[int] = None, re
     cfg = tracker.config
     if st.redetect_template is None:
         return None
-    side = float(st.crop_size * st.target_scale)
+    side = st.search_side
     # (centre, the classifier score it needs, ring tile or not): a colour place or a ring tile has no
     # pixel-level template evidence, so its classifier confirmation is the stricter redetect_ring_min_score
     floor = -math.inf if min_score is None else float(min_score)

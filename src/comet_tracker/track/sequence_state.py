@@ -122,8 +122,12 @@ class SequenceState:
         ts = self.typical_score
         self.typical_score = float(score) if ts is None else (1.0 - rate) * ts + rate * float(score)
 
+    @property
+    def search_side(self) -> float:
+        """The search region's side in image px (``crop_size x target_scale``): the unit of every
+        re-detection reach and ring."""
+        return float(self.crop_size * self.target_scale)
+
     def search_transform(self) -> CropTransform:
-        """This frame's search crop: centred on ``pos``, ``crop_size x target_scale`` image px, resized to ``crop_size``."""
-        return CropTransform(
-            (float(self.pos[0]), float(self.pos[1])), float(self.crop_size * self.target_scale), int(self.crop_size)
-        )
+        """This frame's search crop: centred on ``pos``, :attr:`search_side` image px, resized to ``crop_size``."""
+        return CropTransform((float(self.pos[0]), float(self.pos[1])), self.search_side, int(self.crop_size))
